@@ -1,0 +1,23 @@
+//! Pure decoding, geometry and pipelines of cutpose.
+//!
+//! Nothing here does I/O, touches an async runtime or links ONNX Runtime: the pipelines
+//! talk to models through the small [`engine::Engine`] trait, so every stage is tested
+//! with a fake engine and hand-computed values.
+//!
+//! # Layout
+//! - [`camera`] — pinhole intrinsics, deprojection (`x = (u − cx)·z/fx`).
+//! - [`depth`] — aligned depth images in metres and robust sampling at a pixel.
+//! - [`boxes`] — boxes, detections, IoU and per-class NMS.
+//! - [`formats`] — model roles and formats, the model spec the pipelines read.
+//! - [`engine`] — the trait between pipelines and the inference engine, and its tensors.
+//! - [`preprocess`] — Ultralytics letterbox, mmdeploy resize, RTMPose crop affine.
+//! - [`decode`] — raw model outputs → detections, masks, keypoints.
+//! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
+//! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
+
+pub mod boxes;
+pub mod camera;
+pub mod depth;
+pub mod engine;
+pub mod formats;
+pub mod pyliteral;
