@@ -115,9 +115,9 @@ pub fn nms(mut candidates: Vec<Detection>, params: &NmsParams) -> Vec<Detection>
         if kept.len() >= params.max_det {
             break;
         }
-        let suppressed = kept.iter().any(|k| {
-            (params.agnostic || k.class_id == c.class_id) && k.bbox.iou(&c.bbox) > params.iou
-        });
+        let suppressed = kept
+            .iter()
+            .any(|k| (params.agnostic || k.class_id == c.class_id) && k.bbox.iou(&c.bbox) > params.iou);
         if !suppressed {
             kept.push(c);
         }

@@ -267,7 +267,13 @@ pub fn check_contract(
         names
             .iter()
             .zip(outputs)
-            .map(|(n, t)| if *n == "*" || t.name == *n { Ok(t) } else { Err(format!("{format} expects outputs {names:?}; {}", found())) })
+            .map(|(n, t)| {
+                if *n == "*" || t.name == *n {
+                    Ok(t)
+                } else {
+                    Err(format!("{format} expects outputs {names:?}; {}", found()))
+                }
+            })
             .collect()
     };
     let rank = |t: &TensorInfo, r: usize, what: &str| -> Result<(), String> {
@@ -279,7 +285,11 @@ pub fn check_contract(
     };
     match format {
         ModelFormat::Yolov8 | ModelFormat::Yolov8Seg | ModelFormat::Yolov8Pose => {
-            let outs = if format == ModelFormat::Yolov8Seg { want(&["output0", "output1"])? } else { want(&["output0"])? };
+            let outs = if format == ModelFormat::Yolov8Seg {
+                want(&["output0", "output1"])?
+            } else {
+                want(&["output0"])?
+            };
             let out0 = outs[0];
             rank(out0, 3, "output0 float32[B,C,N]")?;
             let channels = out0.shape[1];
@@ -288,7 +298,9 @@ pub fn check_contract(
                 (ModelFormat::Yolov8Seg, Some(c)) if c > 36 => facts.num_classes = Some(c - 36),
                 (ModelFormat::Yolov8Pose, Some(c)) => {
                     let k = num_keypoints.ok_or_else(|| {
-                        format!("{format} needs the keypoint count (kpt_shape metadata or manifest keypoints)")
+                        format!(
+                            "{format} needs the keypoint count (kpt_shape metadata or manifest keypoints)"
+                        )
                     })?;
                     if c <= 4 + 3 * k {
                         return Err(format!(
@@ -301,7 +313,13 @@ pub fn check_contract(
                     facts.num_keypoints = Some(k);
                 }
                 (_, None) => {}
-                _ => return Err(format!("{format} expects output0 channels 4+nc{}; {}", if format == ModelFormat::Yolov8Seg { "+32" } else { "" }, found())),
+                _ => {
+                    return Err(format!(
+                        "{format} expects output0 channels 4+nc{}; {}",
+                        if format == ModelFormat::Yolov8Seg { "+32" } else { "" },
+                        found()
+                    ));
+                }
             }
             if format == ModelFormat::Yolov8Seg {
                 let protos = outs[1];
@@ -345,7 +363,9 @@ pub fn check_contract(
                 return Err(format!("{format} expects the same K in simcc_x and simcc_y; {}", found()));
             }
             facts.num_keypoints = outs[0].shape[1];
-            for (bins, size, axis) in [(outs[0].shape[2], facts.input_w, "W"), (outs[1].shape[2], facts.input_h, "H")] {
+            for (bins, size, axis) in
+                [(outs[0].shape[2], facts.input_w, "W"), (outs[1].shape[2], facts.input_h, "H")]
+            {
                 if let (Some(b), Some(s)) = (bins, size) {
                     if b < s {
                         return Err(format!("{format} expects at least {axis} bins per axis; {}", found()));

@@ -66,7 +66,9 @@ impl PyValue {
                 .iter()
                 .map(|(k, v)| Some((usize::try_from(k.as_int()?).ok()?, v.as_str()?.to_string())))
                 .collect(),
-            PyValue::List(items) => items.iter().enumerate().map(|(i, v)| Some((i, v.as_str()?.to_string()))).collect(),
+            PyValue::List(items) => {
+                items.iter().enumerate().map(|(i, v)| Some((i, v.as_str()?.to_string()))).collect()
+            }
             _ => None,
         }
     }
@@ -126,7 +128,9 @@ impl Parser {
             Some(c) if c == '-' || c == '+' || c == '.' || c.is_ascii_digit() => self.number(),
             Some(c) if c.is_alphabetic() => {
                 let start = self.pos;
-                while self.pos < self.chars.len() && (self.chars[self.pos].is_alphanumeric() || self.chars[self.pos] == '_') {
+                while self.pos < self.chars.len()
+                    && (self.chars[self.pos].is_alphanumeric() || self.chars[self.pos] == '_')
+                {
                     self.pos += 1;
                 }
                 let word: String = self.chars[start..self.pos].iter().collect();
@@ -208,7 +212,8 @@ impl Parser {
     fn number(&mut self) -> Result<PyValue, String> {
         let start = self.pos;
         while self.pos < self.chars.len()
-            && (self.chars[self.pos].is_ascii_alphanumeric() || matches!(self.chars[self.pos], '-' | '+' | '.' | '_'))
+            && (self.chars[self.pos].is_ascii_alphanumeric()
+                || matches!(self.chars[self.pos], '-' | '+' | '.' | '_'))
         {
             self.pos += 1;
         }
