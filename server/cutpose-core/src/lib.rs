@@ -13,6 +13,8 @@
 //! - [`preprocess`] — Ultralytics letterbox, mmdeploy resize, RTMPose crop affine.
 //! - [`decode`] — raw model outputs → detections, masks, keypoints.
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
+//! - [`frame`], [`target`] — what pipelines take and return.
+//! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
 
 pub mod boxes;
@@ -20,4 +22,7 @@ pub mod camera;
 pub mod depth;
 pub mod engine;
 pub mod formats;
+pub mod frame;
+pub mod pose;
 pub mod pyliteral;
+pub mod target;

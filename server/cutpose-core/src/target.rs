@@ -1,0 +1,48 @@
+//! What a pipeline returns for each object: the schema shared by HTTP, gRPC and `score`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::pose::CutPose;
+
+/// A keypoint in image pixels, with its 3D position when depth allowed it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Keypoint {
+    /// Name from the keypoint model (`abscission`, `calyx`, …).
+    pub name: String,
+    /// `[u, v]`, pixels of the original image.
+    pub uv: [f64; 2],
+    /// Confidence (SimCC: min of the x and y maxima; pose models: visibility).
+    pub score: f64,
+    /// `[x, y, z]` in the camera frame, metres; `None` without valid depth.
+    pub xyz: Option<[f64; 3]>,
+}
+
+/// One detected object and, when it could be computed, where to cut it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Target {
+    /// Class name.
+    pub class: String,
+    /// Class index.
+    pub class_id: usize,
+    /// Detector confidence.
+    pub score: f64,
+    /// `[x1, y1, x2, y2]`, pixels of the original image.
+    pub bbox: [f64; 4],
+    /// Keypoints, in the keypoint model's order.
+    pub keypoints: Vec<Keypoint>,
+    /// The cut pose, or `None` with `reason` saying why.
+    pub cut_pose: Option<CutPose>,
+    /// Why there is no cut pose (or why it is unreliable); `None` when all went well.
+    pub reason: Option<String>,
+    /// Extra per-target measurements (fruit radius, …), by name.
+    #[serde(default, skip_serializing_if = "serde_json::Map::is_empty")]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+    /// Stable identity across the frames of a stream.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub track_id: Option<u64>,
+}
+
+/// Replaces non-finite values by `None`, so no NaN or infinity ever reaches a response.
+pub fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
