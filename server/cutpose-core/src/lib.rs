@@ -19,10 +19,12 @@
 
 pub mod boxes;
 pub mod camera;
+pub mod decode;
 pub mod depth;
 pub mod engine;
 pub mod formats;
 pub mod frame;
 pub mod pose;
+pub mod preprocess;
 pub mod pyliteral;
 pub mod target;
