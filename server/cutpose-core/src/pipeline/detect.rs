@@ -1,0 +1,95 @@
+//! The detector stage for a batch of images: preprocess into one tensor, run in as few
+//! engine calls as the model's batch limit allows, decode per image.
+
+use image::RgbImage;
+use ndarray::Array4;
+
+use super::{PipelineError, Timings};
+use crate::boxes::NmsParams;
+use crate::decode::{DetectorContext, Object, decode_detector};
+use crate::engine::{Engine, Tensor};
+use crate::formats::{ModelFormat, ModelSpec, Preprocessing};
+use crate::preprocess::{Placement, place_into};
+
+/// The input name a format's graph expects.
+pub fn input_name(spec: &ModelSpec) -> &'static str {
+    match spec.format {
+        ModelFormat::Rtmdet | ModelFormat::Simcc | ModelFormat::Semantic => "input",
+        _ => "images",
+    }
+}
+
+/// A detector configuration for one run.
+#[derive(Debug, Clone, Copy)]
+pub struct DetectorRun<'a> {
+    /// The detector.
+    pub spec: &'a ModelSpec,
+    /// Thresholds (the model's defaults, possibly overridden by the request).
+    pub nms: NmsParams,
+    /// Keypoints per object for `yolov8-pose` (else 0).
+    pub num_keypoints: usize,
+}
+
+/// Detects objects in every image; `result[i]` belongs to `images[i]`.
+pub fn detect_batch(
+    images: &[&RgbImage],
+    run: &DetectorRun<'_>,
+    engine: &dyn Engine,
+    timings: &mut Timings,
+) -> Result<Vec<Vec<Object>>, PipelineError> {
+    let spec = run.spec;
+    let (in_w, in_h) = (spec.input_w, spec.input_h);
+    let (prep, pad) = match spec.format.preprocessing() {
+        Preprocessing::MmdetBgr => (Preprocessing::MmdetBgr, 114.0),
+        other => (other, 114.0),
+    };
+    let chunk = spec.max_batch.max(1);
+    let mut results = Vec::with_capacity(images.len());
+    for group in images.chunks(chunk) {
+        let placements: Vec<Placement> = group
+            .iter()
+            .map(|img| {
+                let (w, h) = (img.width() as usize, img.height() as usize);
+                if spec.format == ModelFormat::Rtmdet {
+                    Placement::keep_ratio_bottom_right(w, h, in_w, in_h)
+                } else {
+                    Placement::letterbox(w, h, in_w, in_h)
+                }
+            })
+            .collect();
+        let input = timings.time("preprocess", || {
+            let plane = 3 * in_h * in_w;
+            let mut data = vec![0.0f32; group.len() * plane];
+            for ((img, p), out) in group.iter().zip(&placements).zip(data.chunks_mut(plane)) {
+                place_into(img, p, in_w, in_h, pad, prep, out);
+            }
+            Array4::from_shape_vec((group.len(), 3, in_h, in_w), data).map(|a| a.into_dyn())
+        });
+        let input = input.map_err(|e| PipelineError::Config(e.to_string()))?;
+        let stage = format!("infer:{}", spec.name);
+        let outputs = timings.time(&stage, || {
+            engine.run(&spec.name, vec![(input_name(spec).to_string(), Tensor::F32(input))])
+        })?;
+        let decoded = timings.time("postprocess", || {
+            group
+                .iter()
+                .zip(&placements)
+                .enumerate()
+                .map(|(b, (img, placement))| {
+                    let ctx = DetectorContext {
+                        format: spec.format,
+                        placement,
+                        image_w: img.width() as usize,
+                        image_h: img.height() as usize,
+                        nms: &run.nms,
+                        num_keypoints: run.num_keypoints,
+                        input_size: (in_w, in_h),
+                    };
+                    decode_detector(&outputs, b, &ctx)
+                })
+                .collect::<Result<Vec<_>, _>>()
+        })?;
+        results.extend(decoded);
+    }
+    Ok(results)
+}

@@ -1,0 +1,486 @@
+//! Pipeline P1 (seed 003, TomatoPoseNet): detector → top-down SimCC keypoints on every box
+//! in one batched run → depth → pedicel frame → 6D cut pose.
+//!
+//! Keypoint order (SPEC P1): 0 branch point, 1 abscission `A`, 2 calyx `C`, 3 fruit centre.
+//! A `yolov8-pose` detector may stand in for the SimCC model (its keypoints come with the
+//! boxes).
+
+use image::RgbImage;
+use nalgebra::{Isometry3, Point3};
+use ndarray::Array4;
+
+use super::detect::input_name;
+use super::{DetectorRun, PipelineError, Timings, detect_batch};
+use crate::boxes::NmsParams;
+use crate::decode::{Object, decode_simcc};
+use crate::depth::{BackgroundGuard, DepthSampling};
+use crate::engine::{Engine, Tensor};
+use crate::formats::{ModelFormat, ModelSpec, Preprocessing};
+use crate::frame::Frame;
+use crate::pose::CutPose;
+use crate::preprocess::Crop;
+use crate::target::{Keypoint, Target};
+
+/// The four keypoints P1 uses, by role.
+pub const KEYPOINT_ROLES: [&str; 4] = ["branch_point", "abscission", "calyx", "fruit_center"];
+
+/// Keypoints `(u, v, score)` of one object, image pixels, in model order.
+type ObjectKeypoints = Vec<(f64, f64, f64)>;
+
+/// The models of one P1 run.
+#[derive(Debug, Clone, Copy)]
+pub struct TomatoModels<'a> {
+    /// The detector (any detector format, or `yolov8-pose` with keypoints).
+    pub detector: &'a ModelSpec,
+    /// The SimCC model; `None` when the detector is a `yolov8-pose` model.
+    pub keypoints: Option<&'a ModelSpec>,
+}
+
+/// Resolved parameters of one P1 run.
+#[derive(Debug, Clone)]
+pub struct TomatoParams {
+    /// Detection thresholds.
+    pub nms: NmsParams,
+    /// Keypoints scoring below this are not lifted to 3D.
+    pub keypoint_threshold: f32,
+    /// RTMPose crop padding (1.25).
+    pub crop_padding: f64,
+    /// Depth sampling at keypoints.
+    pub sampling: DepthSampling,
+    /// How far behind the fruit surface a pedicel depth sample may lie, metres.
+    pub behind_fruit_m: f32,
+    /// Also return every pose in the robot base frame.
+    pub base_from_camera: Option<Isometry3<f64>>,
+}
+
+impl TomatoParams {
+    /// Defaults from the detector's spec.
+    pub fn for_models(models: &TomatoModels<'_>) -> Self {
+        let kp_threshold =
+            models.keypoints.map_or(models.detector.keypoint_threshold, |k| k.keypoint_threshold);
+        Self {
+            nms: models.detector.nms,
+            keypoint_threshold: kp_threshold,
+            crop_padding: 1.25,
+            sampling: DepthSampling::default(),
+            behind_fruit_m: 0.08,
+            base_from_camera: None,
+        }
+    }
+}
+
+/// Index of each P1 role in the keypoint model's output, by name when the model names its
+/// keypoints with the SPEC names, else by SPEC order.
+fn role_indices(names: &[String], count: usize) -> Result<[usize; 4], PipelineError> {
+    if count < 4 {
+        return Err(PipelineError::Config(format!(
+            "the tomato pipeline needs 4 keypoints (branch point, abscission, calyx, fruit centre), the model has {count}"
+        )));
+    }
+    let mut idx = [0, 1, 2, 3];
+    for (r, role) in KEYPOINT_ROLES.iter().enumerate() {
+        if let Some(i) = names.iter().position(|n| n.eq_ignore_ascii_case(role)) {
+            idx[r] = i;
+        }
+    }
+    Ok(idx)
+}
+
+/// Runs P1 on one frame.
+pub fn run_tomato(
+    frame: &Frame,
+    models: &TomatoModels<'_>,
+    params: &TomatoParams,
+    engine: &dyn Engine,
+    timings: &mut Timings,
+) -> Result<Vec<Target>, PipelineError> {
+    let mut all = run_tomato_batch(&[frame], models, params, engine, timings)?;
+    Ok(all.pop().unwrap_or_default())
+}
+
+/// Runs P1 on several frames with one detector batch and one keypoint batch for all crops
+/// of all frames; `result[i]` belongs to `frames[i]`.
+pub fn run_tomato_batch(
+    frames: &[&Frame],
+    models: &TomatoModels<'_>,
+    params: &TomatoParams,
+    engine: &dyn Engine,
+    timings: &mut Timings,
+) -> Result<Vec<Vec<Target>>, PipelineError> {
+    let det_spec = models.detector;
+    let pose_from_detector = models.keypoints.is_none();
+    if pose_from_detector && det_spec.format != ModelFormat::Yolov8Pose {
+        return Err(PipelineError::Config(format!(
+            "detector '{}' ({}) has no keypoints and no keypoint model is configured",
+            det_spec.name, det_spec.format
+        )));
+    }
+    let num_det_kp = if pose_from_detector { det_spec.keypoint_names.len().max(4) } else { 0 };
+    let images: Vec<&RgbImage> = frames.iter().map(|f| &f.rgb).collect();
+    if let Some(f) = frames.iter().find(|f| f.rgb.width() == 0 || f.rgb.height() == 0) {
+        return Err(PipelineError::BadFrame(format!("empty image {}x{}", f.rgb.width(), f.rgb.height())));
+    }
+    let run = DetectorRun { spec: det_spec, nms: params.nms, num_keypoints: num_det_kp };
+    let objects = detect_batch(&images, &run, engine, timings)?;
+
+    // Keypoints per object: (u, v, score) in image pixels, in model order.
+    let keypoints: Vec<Vec<ObjectKeypoints>> = match models.keypoints {
+        None => objects.iter().map(|objs| objs.iter().map(|o| o.keypoints.clone()).collect()).collect(),
+        Some(kp_spec) => run_keypoints(&images, &objects, kp_spec, params.crop_padding, engine, timings)?,
+    };
+    let kp_names: Vec<String> =
+        models.keypoints.map_or(&det_spec.keypoint_names, |k| &k.keypoint_names).clone();
+    let kp_count = keypoints.iter().flatten().map(Vec::len).max().unwrap_or(kp_names.len().max(4));
+    let roles = role_indices(&kp_names, kp_count)?;
+
+    let mut out = Vec::with_capacity(frames.len());
+    for ((frame, objs), kps) in frames.iter().zip(&objects).zip(&keypoints) {
+        let targets = timings.time("fusion", || {
+            objs.iter()
+                .zip(kps)
+                .map(|(o, k)| build_target(frame, det_spec, o, k, &kp_names, &roles, params))
+                .collect()
+        });
+        out.push(targets);
+    }
+    Ok(out)
+}
+
+/// Crops every box of every image (RTMPose convention) and runs the SimCC model once per
+/// batch chunk over all crops; returns keypoints in image pixels.
+fn run_keypoints(
+    images: &[&RgbImage],
+    objects: &[Vec<Object>],
+    spec: &ModelSpec,
+    padding: f64,
+    engine: &dyn Engine,
+    timings: &mut Timings,
+) -> Result<Vec<Vec<ObjectKeypoints>>, PipelineError> {
+    let (in_w, in_h) = (spec.input_w, spec.input_h);
+    let crops: Vec<(usize, Crop)> = objects
+        .iter()
+        .enumerate()
+        .flat_map(|(i, objs)| {
+            objs.iter().map(move |o| {
+                let b = o.detection.bbox;
+                (
+                    i,
+                    Crop::from_box(
+                        f64::from(b.x1),
+                        f64::from(b.y1),
+                        f64::from(b.x2),
+                        f64::from(b.y2),
+                        padding,
+                        in_w,
+                        in_h,
+                    ),
+                )
+            })
+        })
+        .collect();
+    let mut flat: Vec<ObjectKeypoints> = Vec::with_capacity(crops.len());
+    let plane = 3 * in_w * in_h;
+    for group in crops.chunks(spec.max_batch.max(1)) {
+        let input = timings.time("preprocess", || {
+            let mut data = vec![0.0f32; group.len() * plane];
+            for ((i, crop), out) in group.iter().zip(data.chunks_mut(plane)) {
+                crop.warp_into(images[*i], in_w, in_h, Preprocessing::ImagenetRgb, out);
+            }
+            Array4::from_shape_vec((group.len(), 3, in_h, in_w), data).map(|a| a.into_dyn())
+        });
+        let input = input.map_err(|e| PipelineError::Config(e.to_string()))?;
+        let stage = format!("infer:{}", spec.name);
+        let outputs = timings.time(&stage, || {
+            engine.run(&spec.name, vec![(input_name(spec).to_string(), Tensor::F32(input))])
+        })?;
+        let decoded = timings.time("postprocess", || decode_simcc(&outputs, spec.simcc_split_ratio))?;
+        if decoded.len() != group.len() {
+            return Err(PipelineError::Config(format!(
+                "keypoint model '{}' returned {} crops for {}",
+                spec.name,
+                decoded.len(),
+                group.len()
+            )));
+        }
+        for ((_, crop), kps) in group.iter().zip(decoded) {
+            flat.push(
+                kps.iter()
+                    .map(|k| {
+                        let (u, v) = crop.to_image(k.x, k.y, in_w, in_h);
+                        (u, v, k.score)
+                    })
+                    .collect(),
+            );
+        }
+    }
+    let mut flat = flat.into_iter();
+    Ok(objects.iter().map(|objs| objs.iter().map(|_| flat.next().unwrap_or_default()).collect()).collect())
+}
+
+/// One target: keypoints, their 3D positions and the cut pose, or the reason there is none.
+fn build_target(
+    frame: &Frame,
+    det_spec: &ModelSpec,
+    object: &Object,
+    kps: &[(f64, f64, f64)],
+    names: &[String],
+    roles: &[usize; 4],
+    params: &TomatoParams,
+) -> Target {
+    let d = &object.detection;
+    let mut target = Target {
+        class: det_spec.class_name(d.class_id),
+        class_id: d.class_id,
+        score: f64::from(d.score),
+        bbox: d.bbox.to_array().map(f64::from),
+        keypoints: kps
+            .iter()
+            .enumerate()
+            .map(|(i, &(u, v, s))| Keypoint {
+                name: names.get(i).cloned().unwrap_or_else(|| format!("kp{i}")),
+                uv: [u, v],
+                score: s,
+                xyz: None,
+            })
+            .collect(),
+        cut_pose: None,
+        reason: None,
+        extra: serde_json::Map::new(),
+        track_id: None,
+    };
+    if target.keypoints.iter().any(|k| !k.uv.iter().all(|c| c.is_finite())) {
+        target.keypoints.iter_mut().for_each(|k| k.uv = k.uv.map(|c| if c.is_finite() { c } else { 0.0 }));
+        target.reason = Some("keypoint model returned non-finite coordinates".to_string());
+        return target;
+    }
+    let (Some(depth), Some(camera)) = (&frame.depth, &frame.camera) else {
+        target.reason = Some("no depth in the request: 2D results only".to_string());
+        return target;
+    };
+    let [_, ia, ic, ifruit] = *roles;
+    for (role, i) in [("abscission", ia), ("calyx", ic)] {
+        match target.keypoints.get(i) {
+            None => {
+                target.reason = Some(format!("keypoint '{role}' missing from the model output"));
+                return target;
+            }
+            Some(k) if k.score < f64::from(params.keypoint_threshold) => {
+                target.reason = Some(format!(
+                    "keypoint '{role}' score {:.3} under threshold {:.3}",
+                    k.score, params.keypoint_threshold
+                ));
+                return target;
+            }
+            Some(_) => {}
+        }
+    }
+    // Guard against thin stems reading the background: the fruit surface (its centre
+    // keypoint, or the box centre) is the reference.
+    let fruit_uv = target.keypoints.get(ifruit).map_or_else(
+        || {
+            let (cx, cy) = d.bbox.center();
+            [f64::from(cx), f64::from(cy)]
+        },
+        |k| k.uv,
+    );
+    let fruit_z = params.sampling.sample(depth, fruit_uv[0], fruit_uv[1], None);
+    let guard = fruit_z.map(|z| BackgroundGuard { reference_m: z, behind_m: params.behind_fruit_m });
+    for k in &mut target.keypoints {
+        if k.score >= f64::from(params.keypoint_threshold)
+            && let Some(z) = params.sampling.sample(depth, k.uv[0], k.uv[1], guard)
+        {
+            let p = camera.deproject(k.uv[0], k.uv[1], f64::from(z));
+            k.xyz = Some([p.x, p.y, p.z]);
+        }
+    }
+    let (Some(a), Some(c)) = (target.keypoints[ia].xyz, target.keypoints[ic].xyz) else {
+        let which = if target.keypoints[ia].xyz.is_none() { "abscission" } else { "calyx" };
+        target.reason = Some(format!("no valid depth near keypoint '{which}'"));
+        return target;
+    };
+    match CutPose::from_pedicel(&Point3::from(a), &Point3::from(c), "keypoints-sample") {
+        Ok(pose) => {
+            let pose = match &params.base_from_camera {
+                Some(t) => pose.with_base(t),
+                None => pose,
+            };
+            if pose.is_finite() {
+                target.cut_pose = Some(pose);
+            } else {
+                target.reason = Some("cut pose is not finite".to_string());
+            }
+        }
+        Err(e) => target.reason = Some(e.to_string()),
+    }
+    target
+}
+
+#[cfg(test)]
+mod tests {
+    use ndarray::Array3;
+
+    use super::*;
+    use crate::camera::CameraIntrinsics;
+    use crate::depth::DepthImage;
+    use crate::formats::ModelRole;
+    use crate::testing::FakeEngine;
+
+    fn spec(name: &str, role: ModelRole, format: ModelFormat, h: usize, w: usize) -> ModelSpec {
+        ModelSpec {
+            name: name.to_string(),
+            role,
+            format,
+            input_h: h,
+            input_w: w,
+            class_names: vec!["tomato".to_string()],
+            keypoint_names: KEYPOINT_ROLES.iter().map(|s| s.to_string()).collect(),
+            nms: NmsParams::default(),
+            keypoint_threshold: 0.3,
+            simcc_split_ratio: 2.0,
+            max_batch: 8,
+        }
+    }
+
+    /// A detector that always sees one box at input (160, 150, 60, 120), whatever the batch.
+    fn fake_detector(
+        inputs: &crate::engine::NamedTensors,
+    ) -> Result<crate::engine::NamedTensors, crate::engine::EngineError> {
+        let b = inputs[0].1.shape()[0];
+        let mut out = Array3::<f32>::zeros((b, 5, 10));
+        for i in 0..b {
+            for (c, v) in [160.0, 150.0, 60.0, 120.0, 0.9].iter().enumerate() {
+                out[[i, c, 3]] = *v;
+            }
+        }
+        Ok(vec![("output0".to_string(), Tensor::F32(out.into_dyn()))])
+    }
+
+    /// SimCC peaks at crop pixels (96,40) (96,70) (100,100) (98,160), score 0.9.
+    fn fake_simcc(
+        inputs: &crate::engine::NamedTensors,
+    ) -> Result<crate::engine::NamedTensors, crate::engine::EngineError> {
+        let b = inputs[0].1.shape()[0];
+        let mut x = Array3::<f32>::zeros((b, 4, 384));
+        let mut y = Array3::<f32>::zeros((b, 4, 512));
+        for i in 0..b {
+            for (k, (px, py)) in [(96, 40), (96, 70), (100, 100), (98, 160)].iter().enumerate() {
+                x[[i, k, px * 2]] = 0.9;
+                y[[i, k, py * 2]] = 0.9;
+            }
+        }
+        Ok(vec![
+            ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
+            ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
+        ])
+    }
+
+    fn camera() -> CameraIntrinsics {
+        CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: 0.001 }
+    }
+
+    /// Depth plane `z = 0.5 + 0.0005·(v − 240)` metres: nearer at the top.
+    fn frame() -> Frame {
+        let (w, h) = (640, 480);
+        let depth: Vec<f32> =
+            (0..h).flat_map(|v| (0..w).map(move |_| 0.5 + 0.0005 * (v as f32 - 240.0))).collect();
+        Frame::rgbd(
+            RgbImage::new(w as u32, h as u32),
+            DepthImage::from_metres(w, h, depth).expect("size"),
+            camera(),
+        )
+    }
+
+    #[test]
+    fn known_answer_cut_pose_from_fake_models() {
+        let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
+        let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
+        let engine = FakeEngine::new().with_model("det", fake_detector).with_model("kp", fake_simcc);
+        let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
+        let params = TomatoParams::for_models(&models);
+        let mut t = Timings::default();
+        let targets = run_tomato(&frame(), &models, &params, &engine, &mut t).expect("runs");
+        assert_eq!(targets.len(), 1);
+        let target = &targets[0];
+        assert_eq!(target.bbox, [260.0, 100.0, 380.0, 340.0]);
+        // Crop: centre (320, 220), scale (225, 300). Abscission (96, 70) → (320, 152.03125).
+        let a = target.keypoints[1].uv;
+        assert!((a[0] - 320.0).abs() < 1e-9 && (a[1] - 152.03125).abs() < 1e-9, "{a:?}");
+        let c = target.keypoints[2].uv;
+        assert!((c[0] - (100.0 / 192.0 * 225.0 + 207.5)).abs() < 1e-9);
+        // The analytic pose: the keypoints deprojected on the plane (the median of a linear
+        // ramp over a symmetric window is its centre value; depth samples sit on whole pixels).
+        let z = |v: f64| 0.5 + 0.0005 * (v.round() - 240.0);
+        let cam = camera();
+        let pa = cam.deproject(a[0], a[1], z(a[1]));
+        let pc = cam.deproject(c[0], c[1], z(c[1]));
+        let want = CutPose::from_pedicel(&pa, &pc, "x").expect("pose");
+        let got = target.cut_pose.as_ref().expect("a cut pose");
+        for i in 0..3 {
+            assert!((got.position[i] - want.position[i]).abs() < 1e-4, "position {i}");
+            assert!((got.direction[i] - want.direction[i]).abs() < 1e-3, "direction {i}");
+        }
+        assert!(got.yaw_deg > 0.0, "abscission left of the calyx: the pedicel leans left (yaw > 0)");
+        assert!(got.pitch_deg > 0.0, "upper end nearer the camera: pitch > 0");
+        assert_eq!(engine.calls(), vec![("det".to_string(), 1), ("kp".to_string(), 1)]);
+        assert!(t.total_of("infer:det") >= 0.0 && t.stages.iter().any(|(n, _)| n == "fusion"));
+    }
+
+    #[test]
+    fn all_crops_of_all_frames_go_in_one_keypoint_batch() {
+        let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
+        let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
+        let engine = FakeEngine::new().with_model("det", fake_detector).with_model("kp", fake_simcc);
+        let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
+        let params = TomatoParams::for_models(&models);
+        let f = frame();
+        let frames = [&f, &f, &f];
+        let out =
+            run_tomato_batch(&frames, &models, &params, &engine, &mut Timings::default()).expect("runs");
+        assert_eq!(out.len(), 3);
+        assert_eq!(engine.calls(), vec![("det".to_string(), 3), ("kp".to_string(), 3)]);
+    }
+
+    #[test]
+    fn low_scores_and_missing_depth_are_reasons_not_nan() {
+        let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
+        let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
+        let engine = FakeEngine::new().with_model("det", fake_detector).with_model("kp", fake_simcc);
+        let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
+        let mut params = TomatoParams::for_models(&models);
+        params.keypoint_threshold = 0.95;
+        let targets = run_tomato(&frame(), &models, &params, &engine, &mut Timings::default()).expect("runs");
+        assert!(targets[0].cut_pose.is_none());
+        assert!(targets[0].reason.as_deref().is_some_and(|r| r.contains("under threshold")));
+
+        params.keypoint_threshold = 0.3;
+        let mut f = frame();
+        f.depth = Some(DepthImage::from_metres(640, 480, vec![0.0; 640 * 480]).expect("size"));
+        let targets = run_tomato(&f, &models, &params, &engine, &mut Timings::default()).expect("runs");
+        assert!(targets[0].reason.as_deref().is_some_and(|r| r.contains("no valid depth")));
+        let json = serde_json::to_string(&targets).expect("serialises");
+        assert!(!json.contains("NaN") && !json.contains("inf"));
+    }
+
+    #[test]
+    fn pose_detector_stands_in_for_simcc() {
+        let mut det = spec("pose", ModelRole::Detector, ModelFormat::Yolov8Pose, 320, 320);
+        det.keypoint_names = KEYPOINT_ROLES.iter().map(|s| s.to_string()).collect();
+        let engine = FakeEngine::new().with_model("pose", |inputs| {
+            let b = inputs[0].1.shape()[0];
+            let mut out = Array3::<f32>::zeros((b, 4 + 1 + 12, 4));
+            let row = [
+                160.0, 150.0, 60.0, 120.0, 0.9, 160.0, 100.0, 0.9, 160.0, 110.0, 0.9, 162.0, 125.0, 0.9,
+                160.0, 170.0, 0.9,
+            ];
+            for (c, v) in row.iter().enumerate() {
+                out[[0, c, 2]] = *v;
+            }
+            Ok(vec![("output0".to_string(), Tensor::F32(out.into_dyn()))])
+        });
+        let models = TomatoModels { detector: &det, keypoints: None };
+        let params = TomatoParams::for_models(&models);
+        let targets = run_tomato(&frame(), &models, &params, &engine, &mut Timings::default()).expect("runs");
+        assert_eq!(targets[0].keypoints[1].uv, [320.0, 140.0]);
+        assert!(targets[0].cut_pose.is_some(), "{:?}", targets[0].reason);
+    }
+}
