@@ -1,0 +1,143 @@
+//! The command line: one clap parser, every flag also an environment variable
+//! `CUTPOSE_…`, converted to plain configs before it goes inward.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+/// cutpose — 6D cut poses for fruit-harvesting robots, from RGB-D frames and ONNX models.
+#[derive(Debug, Parser)]
+#[command(name = "cutpose", version, about)]
+pub struct Cli {
+    /// Path to libonnxruntime.so (else ORT_DYLIB_PATH, then the project's .venv, then the system).
+    #[arg(long, env = "CUTPOSE_ORT_LIB", global = true)]
+    pub ort_lib: Option<PathBuf>,
+    /// Log filter (tracing-subscriber syntax), e.g. `info` or `cutpose=debug`.
+    #[arg(long, env = "CUTPOSE_LOG", default_value = "info", global = true)]
+    pub log: String,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Serve HTTP (and gRPC) on a model repository.
+    Serve(ServeArgs),
+    /// Score a folder of images (batch pipeline, optional ground truth).
+    Score(ScoreArgs),
+    /// Inspect a model repository.
+    Models {
+        /// list | check
+        #[command(subcommand)]
+        command: ModelsCommand,
+    },
+}
+
+/// Engine settings shared by `serve` and `score`.
+#[derive(Debug, Clone, Args)]
+pub struct EngineArgs {
+    /// Intra-op threads per ONNX Runtime session (0 = ONNX Runtime's default).
+    #[arg(long, env = "CUTPOSE_INTRA_THREADS", default_value_t = 0)]
+    pub intra_threads: usize,
+    /// Session workers per model.
+    #[arg(long, env = "CUTPOSE_WORKERS", default_value_t = 1)]
+    pub workers: usize,
+    /// Execution provider: cpu or cuda (falls back to cpu, and says so, when unavailable).
+    #[arg(long, env = "CUTPOSE_PROVIDER", default_value = "cpu")]
+    pub provider: String,
+    /// Largest batch the engine assembles from queued requests of one model.
+    #[arg(long, env = "CUTPOSE_MAX_BATCH", default_value_t = 16)]
+    pub max_batch: usize,
+    /// How long a worker waits for more requests to batch, microseconds (0 = take what is queued).
+    #[arg(long, env = "CUTPOSE_MAX_QUEUE_DELAY_US", default_value_t = 0)]
+    pub max_queue_delay_us: u64,
+    /// Requests queued per model before the engine refuses more.
+    #[arg(long, env = "CUTPOSE_QUEUE_CAPACITY", default_value_t = 64)]
+    pub queue_capacity: usize,
+}
+
+/// `cutpose serve`.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// HTTP listen address.
+    #[arg(long, env = "CUTPOSE_HTTP", default_value = "127.0.0.1:8080")]
+    pub http: SocketAddr,
+    /// gRPC listen address.
+    #[arg(long, env = "CUTPOSE_GRPC", default_value = "127.0.0.1:50051")]
+    pub grpc: SocketAddr,
+    /// Model repository folder (holding manifest.toml).
+    #[arg(long, env = "CUTPOSE_MODELS", default_value = "models")]
+    pub models: PathBuf,
+    /// Requests processed at once; more are answered 429.
+    #[arg(long, env = "CUTPOSE_MAX_IN_FLIGHT", default_value_t = 8)]
+    pub max_in_flight: usize,
+    /// Deadline of one request, seconds.
+    #[arg(long, env = "CUTPOSE_REQUEST_TIMEOUT_S", default_value_t = 30.0)]
+    pub request_timeout_s: f64,
+    /// Largest request body, MiB.
+    #[arg(long, env = "CUTPOSE_MAX_BODY_MIB", default_value_t = 32)]
+    pub max_body_mib: usize,
+    /// Engine settings.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// `cutpose score`.
+#[derive(Debug, Clone, Args)]
+pub struct ScoreArgs {
+    /// Images: a folder (searched recursively), a glob, or a text file listing paths.
+    pub source: String,
+    /// Output folder (re-running with the same folder resumes).
+    #[arg(long, env = "CUTPOSE_OUT", default_value = "runs/score")]
+    pub out: PathBuf,
+    /// Model repository folder.
+    #[arg(long, env = "CUTPOSE_MODELS", default_value = "models")]
+    pub models: PathBuf,
+    /// Pipeline: tomato or grape.
+    #[arg(long, env = "CUTPOSE_PIPELINE", default_value = "tomato")]
+    pub pipeline: String,
+    /// Camera intrinsics JSON for every frame (a `<stem>_camera.json` beside a frame wins).
+    #[arg(long, env = "CUTPOSE_CAMERA")]
+    pub camera: Option<PathBuf>,
+    /// Ground truth: a folder of YOLO txt / Labelme JSON files, or a COCO JSON file.
+    #[arg(long, env = "CUTPOSE_GT")]
+    pub gt: Option<PathBuf>,
+    /// Detection confidence threshold.
+    #[arg(long, env = "CUTPOSE_CONF")]
+    pub conf: Option<f32>,
+    /// Write Ultralytics-style labels/<stem>.txt.
+    #[arg(long)]
+    pub save_txt: bool,
+    /// Write annotated images.
+    #[arg(long)]
+    pub save_images: bool,
+    /// Images per batch.
+    #[arg(long, env = "CUTPOSE_BATCH", default_value_t = 8)]
+    pub batch: usize,
+    /// Engine settings.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// `cutpose models …`.
+#[derive(Debug, Subcommand)]
+pub enum ModelsCommand {
+    /// List every model: name, role, format, inputs and outputs, provider.
+    List {
+        /// Model repository folder.
+        #[arg(default_value = "models")]
+        repo: PathBuf,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Exit 0 when every model loads and matches its declared contract (one line per model).
+    Check {
+        /// Model repository folder.
+        #[arg(default_value = "models")]
+        repo: PathBuf,
+    },
+}

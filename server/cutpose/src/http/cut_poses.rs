@@ -1,0 +1,82 @@
+//! `POST /v1/cut-poses`: `multipart/form-data` with parts `rgb`, `depth`, `camera` and
+//! optional `options`, so that `curl -F rgb=@rgb.png -F depth=@depth.png -F camera=@camera.json`
+//! works.
+
+use axum::Json;
+use axum::extract::State;
+use axum::extract::multipart::{Multipart, MultipartError, MultipartRejection};
+use axum::http::{HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+
+use super::HttpError;
+use crate::error::ServiceError;
+use crate::service::{CutPoseResponse, FrameRequest, RequestOptions, Service};
+
+fn multipart_error(e: MultipartError) -> ServiceError {
+    if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        ServiceError::TooLarge("request body is over the size limit".to_string())
+    } else {
+        ServiceError::Malformed(format!("bad multipart body: {}", e.body_text()))
+    }
+}
+
+/// Reads the parts into a [`FrameRequest`].
+async fn read_parts(mut multipart: Multipart) -> Result<FrameRequest, ServiceError> {
+    let mut req = FrameRequest::default();
+    let mut have_rgb = false;
+    let mut options = None;
+    while let Some(field) = multipart.next_field().await.map_err(multipart_error)? {
+        let name = field.name().unwrap_or_default().to_string();
+        let bytes = field.bytes().await.map_err(multipart_error)?.to_vec();
+        match name.as_str() {
+            "rgb" => {
+                req.rgb = bytes;
+                have_rgb = true;
+            }
+            "depth" => req.depth = Some(bytes),
+            "camera" => req.camera = Some(bytes),
+            "options" => options = Some(RequestOptions::parse(&bytes)?),
+            other => {
+                return Err(ServiceError::Malformed(format!(
+                    "unknown part '{other}' (expected rgb, depth, camera, options)"
+                )));
+            }
+        }
+    }
+    if !have_rgb {
+        return Err(ServiceError::Malformed("part 'rgb' is missing".to_string()));
+    }
+    req.options = options.unwrap_or_default();
+    Ok(req)
+}
+
+/// `Server-Timing: decode;dur=1.20, infer.tomato-det;dur=5.31, …`.
+fn server_timing(resp: &CutPoseResponse) -> Option<HeaderValue> {
+    let value = resp
+        .stages
+        .iter()
+        .map(|(stage, ms)| format!("{};dur={ms:.3}", stage.replace(':', ".")))
+        .collect::<Vec<_>>()
+        .join(", ");
+    HeaderValue::from_str(&value).ok()
+}
+
+/// The handler.
+pub async fn handler(
+    State(service): State<Service>,
+    multipart: Result<Multipart, MultipartRejection>,
+) -> Result<Response, HttpError> {
+    let multipart = multipart.map_err(|e| {
+        ServiceError::UnsupportedMedia(format!(
+            "expected multipart/form-data with parts rgb, depth, camera: {e}"
+        ))
+    })?;
+    let request = read_parts(multipart).await?;
+    let response = service.cut_poses(request).await?;
+    let timing = server_timing(&response);
+    let mut resp = Json(response).into_response();
+    if let Some(t) = timing {
+        resp.headers_mut().insert("server-timing", t);
+    }
+    Ok(resp)
+}

@@ -1,0 +1,103 @@
+//! The HTTP transport (axum): a thin adapter over [`Service`].
+//!
+//! # Layout
+//! - [`cut_poses`] — `POST /v1/cut-poses` (multipart frame in, cut poses out).
+//! - [`health`] — `/health/live`, `/health/ready`.
+//! - [`models`] — `GET /v1/models`, `GET /metrics`.
+
+mod cut_poses;
+mod health;
+mod models;
+
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use serde_json::json;
+
+use crate::error::ServiceError;
+use crate::service::Service;
+
+/// Routes counted in `cutpose_requests_total`, pre-registered at start.
+pub const ROUTES: [&str; 6] =
+    ["/v1/cut-poses", "/v1/models", "/health/live", "/health/ready", "/metrics", "other"];
+
+/// HTTP settings.
+#[derive(Debug, Clone)]
+pub struct HttpConfig {
+    /// Largest request body, bytes (413 above it).
+    pub max_body_bytes: usize,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        Self { max_body_bytes: 32 * 1024 * 1024 }
+    }
+}
+
+/// The HTTP status of each error kind (the one place this mapping lives).
+pub fn status_of(e: &ServiceError) -> StatusCode {
+    match e {
+        ServiceError::Malformed(_) => StatusCode::BAD_REQUEST,
+        ServiceError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+        ServiceError::UnsupportedMedia(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        ServiceError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
+        ServiceError::NotFound(_) => StatusCode::NOT_FOUND,
+        ServiceError::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
+        ServiceError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+        ServiceError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+    }
+}
+
+/// A [`ServiceError`] as an HTTP response: `{"error": …, "type": …}`, `Retry-After` when
+/// overloaded; internal details are logged, never sent.
+pub struct HttpError(pub ServiceError);
+
+impl From<ServiceError> for HttpError {
+    fn from(e: ServiceError) -> Self {
+        Self(e)
+    }
+}
+
+impl IntoResponse for HttpError {
+    fn into_response(self) -> Response {
+        let status = status_of(&self.0);
+        if let ServiceError::Internal(detail) = &self.0 {
+            tracing::error!(%detail, "internal error");
+        }
+        let body = json!({"error": self.0.to_string(), "type": self.0.kind()});
+        let mut resp = (status, axum::Json(body)).into_response();
+        if matches!(self.0, ServiceError::Overloaded(_) | ServiceError::Unavailable(_)) {
+            resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+        }
+        resp
+    }
+}
+
+async fn count_requests(State(service): State<Service>, req: Request, next: Next) -> Response {
+    let route = req.extensions().get::<MatchedPath>().map(|p| p.as_str().to_string());
+    let resp = next.run(req).await;
+    let route = route.filter(|r| ROUTES.contains(&r.as_str())).unwrap_or_else(|| "other".to_string());
+    service.metrics().count(&route, resp.status().as_u16());
+    resp
+}
+
+async fn fallback() -> HttpError {
+    HttpError(ServiceError::NotFound("no such route".to_string()))
+}
+
+/// The router; tests call it with `oneshot`, `serve` binds it to a listener.
+pub fn router(service: Service, config: &HttpConfig) -> Router {
+    Router::new()
+        .route("/v1/cut-poses", post(cut_poses::handler))
+        .route("/v1/models", get(models::list))
+        .route("/health/live", get(health::live))
+        .route("/health/ready", get(health::ready))
+        .route("/metrics", get(models::metrics))
+        .fallback(fallback)
+        .layer(middleware::from_fn_with_state(service.clone(), count_requests))
+        .layer(DefaultBodyLimit::max(config.max_body_bytes))
+        .with_state(service)
+}

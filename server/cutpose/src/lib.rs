@@ -1,0 +1,19 @@
+//! The cutpose service: the command line, the transports and batch scoring over the pure
+//! pipelines of `cutpose-core` and the ONNX Runtime engine of `cutpose-engine`.
+//!
+//! # Layout
+//! - [`cli`] — the clap command line, converted to plain configs.
+//! - [`service`] — the transport-neutral service value (frame in, cut poses out).
+//! - [`error`] — its one error kind; mapped to HTTP in [`http`].
+//! - [`input`] — frames from bytes: images, depth, intrinsics.
+//! - [`http`] — the axum transport.
+//! - [`metrics`] — Prometheus series.
+//! - [`serve`] — wiring: load the repository, bind, serve, shut down.
+
+pub mod cli;
+pub mod error;
+pub mod http;
+pub mod input;
+pub mod metrics;
+pub mod serve;
+pub mod service;

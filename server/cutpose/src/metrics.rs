@@ -1,0 +1,98 @@
+//! Prometheus metrics, every series registered at start (an empty `/metrics` before the
+//! first request is a known complaint about other servers).
+
+use prometheus::{
+    Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
+};
+
+/// Statuses pre-registered for every route.
+const STATUSES: [&str; 9] = ["200", "400", "404", "413", "415", "422", "429", "500", "503"];
+
+/// The service's metrics.
+#[derive(Clone)]
+pub struct Metrics {
+    registry: Registry,
+    /// Requests by route and status.
+    pub requests: IntCounterVec,
+    /// Seconds per pipeline stage (`decode`, `preprocess`, `infer:<model>`, `postprocess`,
+    /// `fusion`, `total`).
+    pub stage_seconds: HistogramVec,
+    /// Requests being processed now.
+    pub in_flight: IntGauge,
+    /// Requests waiting in each model's engine queue.
+    pub queue_depth: IntGaugeVec,
+    /// Batch sizes of engine runs, per model.
+    pub batch_size: HistogramVec,
+}
+
+impl Metrics {
+    /// Registers every series for the given routes (per-model series come with
+    /// [`Metrics::register_models`]).
+    pub fn new(routes: &[&str]) -> Result<Self, prometheus::Error> {
+        let registry = Registry::new();
+        let requests = IntCounterVec::new(
+            Opts::new("cutpose_requests_total", "Requests by route and HTTP-equivalent status"),
+            &["route", "status"],
+        )?;
+        let stage_seconds = HistogramVec::new(
+            HistogramOpts::new("cutpose_stage_seconds", "Time per pipeline stage")
+                .buckets(vec![0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0]),
+            &["stage"],
+        )?;
+        let in_flight = IntGauge::new("cutpose_requests_in_flight", "Requests being processed")?;
+        let queue_depth = IntGaugeVec::new(
+            Opts::new("cutpose_engine_queue_depth", "Requests queued per model"),
+            &["model"],
+        )?;
+        let batch_size = HistogramVec::new(
+            HistogramOpts::new("cutpose_engine_batch_size", "Batch size of each engine run")
+                .buckets(vec![1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0]),
+            &["model"],
+        )?;
+        registry.register(Box::new(requests.clone()))?;
+        registry.register(Box::new(stage_seconds.clone()))?;
+        registry.register(Box::new(in_flight.clone()))?;
+        registry.register(Box::new(queue_depth.clone()))?;
+        registry.register(Box::new(batch_size.clone()))?;
+        for route in routes {
+            for status in STATUSES {
+                requests.with_label_values(&[*route, status]);
+            }
+        }
+        for stage in ["decode", "preprocess", "postprocess", "fusion", "total"] {
+            stage_seconds.with_label_values(&[stage]);
+        }
+        Ok(Self { registry, requests, stage_seconds, in_flight, queue_depth, batch_size })
+    }
+
+    /// Registers the per-model series (inference stage, queue depth, batch size).
+    pub fn register_models(&self, model_names: &[String]) {
+        for m in model_names {
+            self.stage_seconds.with_label_values(&[&format!("infer:{m}")]);
+            self.queue_depth.with_label_values(&[m]);
+            self.batch_size.with_label_values(&[m]);
+        }
+    }
+
+    /// Counts one request.
+    pub fn count(&self, route: &str, status: u16) {
+        self.requests.with_label_values(&[route, &status.to_string()]).inc();
+    }
+
+    /// Records stage timings (milliseconds).
+    pub fn observe_stages(&self, stages: &[(String, f64)]) {
+        for (stage, ms) in stages {
+            self.stage_seconds.with_label_values(&[stage]).observe(ms / 1e3);
+        }
+    }
+
+    /// The Prometheus text exposition.
+    pub fn render(&self) -> String {
+        let mut buf = Vec::new();
+        // Encoding into a Vec cannot fail on I/O; a failure would be an invalid metric name.
+        if TextEncoder::new().encode(&self.registry.gather(), &mut buf).is_err() {
+            return String::new();
+        }
+        String::from_utf8(buf).unwrap_or_default()
+    }
+}

@@ -1,0 +1,342 @@
+//! The service value both transports adapt: a frame in, cut poses out.
+//!
+//! Decoding, the pipeline and the engine calls all run on tokio's blocking pool, never on
+//! an async worker; a semaphore bounds the requests in flight (over it: `Overloaded`), and
+//! every request has a deadline.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+use cutpose_core::boxes::NmsParams;
+use cutpose_core::engine::Engine;
+use cutpose_core::formats::{ModelRole, ModelSpec};
+use cutpose_core::pipeline::Timings;
+use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato};
+use cutpose_core::pose::rigid_from_rows;
+use cutpose_core::target::Target;
+use serde::{Deserialize, Serialize};
+use tokio::sync::Semaphore;
+
+use crate::error::ServiceError;
+use crate::input::{self, RawDepth};
+use crate::metrics::Metrics;
+
+/// The pipelines a repository configures, by model name.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct PipelineDefaults {
+    /// Tomato: detector and (optional) keypoint model.
+    pub tomato: Option<(String, Option<String>)>,
+    /// Grape: detector and semantic segmenter.
+    pub grape: Option<(String, String)>,
+}
+
+/// What the service knows about its models.
+#[derive(Debug, Clone)]
+pub struct Catalog {
+    /// Every model's spec, by name.
+    pub specs: HashMap<String, ModelSpec>,
+    /// Default models of each pipeline.
+    pub pipelines: PipelineDefaults,
+    /// `GET /v1/models` body (what `models list` prints).
+    pub listing: serde_json::Value,
+}
+
+/// Limits of the service.
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    /// Requests processed at once; more get `Overloaded` (429).
+    pub max_in_flight: usize,
+    /// Deadline of one request.
+    pub request_timeout: Duration,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self { max_in_flight: 8, request_timeout: Duration::from_secs(30) }
+    }
+}
+
+/// Per-request options (the `options` part); unknown keys are refused.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RequestOptions {
+    /// `tomato` (default) or `grape`.
+    pub pipeline: Option<String>,
+    /// Use this detector instead of the pipeline's default.
+    pub detector: Option<String>,
+    /// Use this keypoint model (or `yolov8-pose` detector) instead of the default.
+    pub keypoints: Option<String>,
+    /// Use this segmenter (grape) instead of the default.
+    pub segmenter: Option<String>,
+    /// Detection confidence threshold, `[0, 1]`.
+    pub conf: Option<f32>,
+    /// NMS IoU threshold, `[0, 1]`.
+    pub iou: Option<f32>,
+    /// Most detections, `1..=1000`.
+    pub max_det: Option<usize>,
+    /// Keypoints under this score are not lifted to 3D.
+    pub keypoint_threshold: Option<f32>,
+    /// `fit` (default) or `sample`.
+    pub depth_fusion: Option<String>,
+    /// Row-major 4×4 rigid transform: poses are also returned in this frame.
+    pub base_from_camera: Option<[[f64; 4]; 4]>,
+    /// Layout of a raw (non-PNG) depth part.
+    pub depth_raw: Option<RawDepth>,
+}
+
+impl RequestOptions {
+    /// Parses the `options` part.
+    pub fn parse(bytes: &[u8]) -> Result<Self, ServiceError> {
+        let v = input::parse_json_part("options", bytes)?;
+        serde_json::from_value(v).map_err(|e| ServiceError::Invalid(format!("part 'options': {e}")))
+    }
+}
+
+/// One frame as it came off the wire (decoded inside the service, off the async runtime).
+#[derive(Debug, Clone, Default)]
+pub struct FrameRequest {
+    /// PNG or JPEG bytes.
+    pub rgb: Vec<u8>,
+    /// 16-bit PNG, or raw bytes described by `options.depth_raw`.
+    pub depth: Option<Vec<u8>>,
+    /// The camera JSON.
+    pub camera: Option<Vec<u8>>,
+    /// Parsed options.
+    pub options: RequestOptions,
+}
+
+/// The answer to one frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct CutPoseResponse {
+    /// Every target found.
+    pub targets: Vec<Target>,
+    /// Milliseconds per stage.
+    pub timings_ms: BTreeMap<String, f64>,
+    /// Which model played which role.
+    pub models: BTreeMap<String, String>,
+    /// The pipeline that ran.
+    pub pipeline: String,
+    /// `[width, height]` of the frame.
+    pub image_size: [u32; 2],
+    /// Stage timings in order, for `Server-Timing`.
+    #[serde(skip)]
+    pub stages: Vec<(String, f64)>,
+}
+
+/// The loaded models: set once, after every model is loaded and warmed up.
+struct Loaded {
+    engine: Arc<dyn Engine>,
+    catalog: Arc<Catalog>,
+}
+
+/// The service: engine, catalog, metrics and limits, shared by both transports.
+///
+/// It exists before the models are loaded, so the listeners can answer liveness (and
+/// 503 readiness) while the engine warms up.
+#[derive(Clone)]
+pub struct Service {
+    loaded: Arc<OnceLock<Loaded>>,
+    metrics: Metrics,
+    permits: Arc<Semaphore>,
+    config: ServiceConfig,
+}
+
+impl Service {
+    /// A service with no models yet: not ready until [`Service::install`].
+    pub fn new(metrics: Metrics, config: ServiceConfig) -> Self {
+        Self {
+            loaded: Arc::new(OnceLock::new()),
+            metrics,
+            permits: Arc::new(Semaphore::new(config.max_in_flight.max(1))),
+            config,
+        }
+    }
+
+    /// Installs the loaded, warmed-up engine: from now on the service is ready. A second
+    /// call is ignored (returns false).
+    pub fn install(&self, engine: Arc<dyn Engine>, catalog: Catalog) -> bool {
+        let names: Vec<String> = catalog.specs.keys().cloned().collect();
+        self.metrics.register_models(&names);
+        self.loaded.set(Loaded { engine, catalog: Arc::new(catalog) }).is_ok()
+    }
+
+    /// Whether every model is loaded and warmed up.
+    pub fn is_ready(&self) -> bool {
+        self.loaded.get().is_some()
+    }
+
+    /// The metrics.
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    /// The catalog, once loaded.
+    pub fn catalog(&self) -> Result<&Arc<Catalog>, ServiceError> {
+        self.loaded.get().map(|l| &l.catalog).ok_or_else(not_ready)
+    }
+
+    /// The engine, once loaded.
+    pub fn engine(&self) -> Result<&Arc<dyn Engine>, ServiceError> {
+        self.loaded.get().map(|l| &l.engine).ok_or_else(not_ready)
+    }
+
+    /// Runs `f` on the blocking pool under a permit and the request deadline.
+    pub async fn run_blocking<T: Send + 'static>(
+        &self,
+        f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        if !self.is_ready() {
+            return Err(not_ready());
+        }
+        let _permit = self.permits.clone().try_acquire_owned().map_err(|_| {
+            ServiceError::Overloaded(format!("{} requests already in flight", self.config.max_in_flight))
+        })?;
+        self.metrics.in_flight.inc();
+        let _gauge = GaugeGuard(&self.metrics);
+        let task = tokio::task::spawn_blocking(f);
+        match tokio::time::timeout(self.config.request_timeout, task).await {
+            Ok(Ok(result)) => result,
+            Ok(Err(join)) => Err(ServiceError::Internal(format!("pipeline task failed: {join}"))),
+            Err(_) => Err(ServiceError::Unavailable(format!(
+                "deadline of {:?} passed",
+                self.config.request_timeout
+            ))),
+        }
+    }
+
+    /// Cut poses for one frame.
+    pub async fn cut_poses(&self, request: FrameRequest) -> Result<CutPoseResponse, ServiceError> {
+        let engine = self.engine()?.clone();
+        let catalog = self.catalog()?.clone();
+        let response = self.run_blocking(move || process_frame(&*engine, &catalog, request)).await?;
+        self.metrics.observe_stages(&response.stages);
+        Ok(response)
+    }
+}
+
+fn not_ready() -> ServiceError {
+    ServiceError::Unavailable("models are still loading".to_string())
+}
+
+struct GaugeGuard<'a>(&'a Metrics);
+
+impl Drop for GaugeGuard<'_> {
+    fn drop(&mut self) {
+        self.0.in_flight.dec();
+    }
+}
+
+fn check_unit(name: &str, v: Option<f32>) -> Result<(), ServiceError> {
+    match v {
+        Some(x) if !(0.0..=1.0).contains(&x) || !x.is_finite() => {
+            Err(ServiceError::Invalid(format!("options.{name} must be in [0, 1], got {x}")))
+        }
+        _ => Ok(()),
+    }
+}
+
+fn spec<'a>(catalog: &'a Catalog, name: &str, role: &str) -> Result<&'a ModelSpec, ServiceError> {
+    catalog.specs.get(name).ok_or_else(|| ServiceError::NotFound(format!("no {role} model named '{name}'")))
+}
+
+/// Decodes the frame and runs the chosen pipeline (blocking).
+pub fn process_frame(
+    engine: &dyn Engine,
+    catalog: &Catalog,
+    request: FrameRequest,
+) -> Result<CutPoseResponse, ServiceError> {
+    let start = Instant::now();
+    let opts = &request.options;
+    check_unit("conf", opts.conf)?;
+    check_unit("iou", opts.iou)?;
+    check_unit("keypoint_threshold", opts.keypoint_threshold)?;
+    if let Some(m) = opts.max_det
+        && !(1..=1000).contains(&m)
+    {
+        return Err(ServiceError::Invalid(format!("options.max_det must be in 1..=1000, got {m}")));
+    }
+    let base = opts
+        .base_from_camera
+        .as_ref()
+        .map(rigid_from_rows)
+        .transpose()
+        .map_err(|e| ServiceError::Invalid(e.to_string()))?;
+    match opts.depth_fusion.as_deref() {
+        None | Some("fit") | Some("sample") => {}
+        Some(other) => {
+            return Err(ServiceError::Invalid(format!(
+                "options.depth_fusion must be 'fit' or 'sample', got '{other}'"
+            )));
+        }
+    }
+
+    let mut timings = Timings::default();
+    let frame = timings.time("decode", || -> Result<_, ServiceError> {
+        let camera = request.camera.as_deref().map(input::parse_camera).transpose()?;
+        let rgb = input::decode_rgb(&request.rgb)?;
+        let depth = match &request.depth {
+            Some(bytes) => {
+                let scale = camera.map_or(0.001, |c| c.depth_scale);
+                Some(input::decode_depth(bytes, opts.depth_raw, scale)?)
+            }
+            None => None,
+        };
+        input::frame(rgb, depth, camera)
+    })?;
+
+    let pipeline = opts.pipeline.as_deref().unwrap_or("tomato");
+    let mut models = BTreeMap::new();
+    let targets = match pipeline {
+        "tomato" => {
+            let (default_det, default_kp) = catalog.pipelines.tomato.clone().ok_or_else(|| {
+                ServiceError::NotFound("this repository configures no tomato pipeline".to_string())
+            })?;
+            let det = spec(catalog, opts.detector.as_deref().unwrap_or(&default_det), "detector")?;
+            let kp_name = opts.keypoints.clone().or(default_kp);
+            let kp = match &kp_name {
+                Some(n) => Some(spec(catalog, n, "keypoint")?),
+                None => None,
+            };
+            // A pose model named as the keypoint source supplies keypoints and boxes at once.
+            let (det, kp) = match kp {
+                Some(k) if k.role != ModelRole::Keypoints => (k, None),
+                other => (det, other),
+            };
+            if det.role != ModelRole::Detector && det.role != ModelRole::InstanceSegmenter {
+                return Err(ServiceError::Invalid(format!("model '{}' is not a detector", det.name)));
+            }
+            models.insert("detector".to_string(), det.name.clone());
+            if let Some(k) = kp {
+                models.insert("keypoints".to_string(), k.name.clone());
+            }
+            let tm = TomatoModels { detector: det, keypoints: kp };
+            let mut params = TomatoParams::for_models(&tm);
+            params.nms = NmsParams {
+                conf: opts.conf.unwrap_or(det.nms.conf),
+                iou: opts.iou.unwrap_or(det.nms.iou),
+                max_det: opts.max_det.unwrap_or(det.nms.max_det),
+                agnostic: det.nms.agnostic,
+            };
+            if let Some(t) = opts.keypoint_threshold {
+                params.keypoint_threshold = t;
+            }
+            params.base_from_camera = base;
+            run_tomato(&frame, &tm, &params, engine, &mut timings)?
+        }
+        other => {
+            return Err(ServiceError::Invalid(format!(
+                "options.pipeline must be 'tomato' or 'grape', got '{other}'"
+            )));
+        }
+    };
+    timings.add("total", start.elapsed().as_secs_f64() * 1e3);
+    Ok(CutPoseResponse {
+        targets,
+        timings_ms: timings.stages.iter().cloned().collect(),
+        models,
+        pipeline: pipeline.to_string(),
+        image_size: [frame.width(), frame.height()],
+        stages: timings.stages,
+    })
+}

@@ -1,0 +1,281 @@
+//! Router tests (`oneshot`, no sockets, a fake engine): every error case answers with its
+//! status and a JSON body, and a good request succeeds right after each of them.
+
+use std::collections::HashMap;
+use std::io::Cursor;
+use std::sync::Arc;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use cutpose::http::{HttpConfig, ROUTES, router};
+use cutpose::metrics::Metrics;
+use cutpose::service::{Catalog, PipelineDefaults, Service, ServiceConfig};
+use cutpose_core::boxes::NmsParams;
+use cutpose_core::engine::{NamedTensors, Tensor};
+use cutpose_core::formats::{ModelFormat, ModelRole, ModelSpec};
+use cutpose_core::testing::FakeEngine;
+use image::{DynamicImage, ImageFormat};
+use ndarray::Array3;
+use tower::ServiceExt;
+
+fn spec(name: &str, role: ModelRole, format: ModelFormat, h: usize, w: usize) -> ModelSpec {
+    ModelSpec {
+        name: name.to_string(),
+        role,
+        format,
+        input_h: h,
+        input_w: w,
+        class_names: vec!["tomato".to_string()],
+        keypoint_names: ["branch_point", "abscission", "calyx", "fruit_center"].map(String::from).to_vec(),
+        nms: NmsParams::default(),
+        keypoint_threshold: 0.3,
+        simcc_split_ratio: 2.0,
+        max_batch: 8,
+    }
+}
+
+fn detector(inputs: &NamedTensors) -> Result<NamedTensors, cutpose_core::engine::EngineError> {
+    let b = inputs[0].1.shape()[0];
+    let mut out = Array3::<f32>::zeros((b, 5, 4));
+    for i in 0..b {
+        for (c, v) in [160.0, 150.0, 60.0, 120.0, 0.9].iter().enumerate() {
+            out[[i, c, 0]] = *v;
+        }
+    }
+    Ok(vec![("output0".to_string(), Tensor::F32(out.into_dyn()))])
+}
+
+fn simcc(inputs: &NamedTensors) -> Result<NamedTensors, cutpose_core::engine::EngineError> {
+    let b = inputs[0].1.shape()[0];
+    let mut x = Array3::<f32>::zeros((b, 4, 384));
+    let mut y = Array3::<f32>::zeros((b, 4, 512));
+    for i in 0..b {
+        for (k, (px, py)) in [(96, 40), (96, 70), (100, 100), (98, 160)].iter().enumerate() {
+            x[[i, k, px * 2]] = 0.9;
+            y[[i, k, py * 2]] = 0.9;
+        }
+    }
+    Ok(vec![
+        ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
+        ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
+    ])
+}
+
+fn service() -> Service {
+    let engine = FakeEngine::new().with_model("det", detector).with_model("kp", simcc);
+    let specs: HashMap<String, ModelSpec> = [
+        ("det".to_string(), spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320)),
+        ("kp".to_string(), spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192)),
+    ]
+    .into();
+    let catalog = Catalog {
+        specs,
+        pipelines: PipelineDefaults { tomato: Some(("det".into(), Some("kp".into()))), grape: None },
+        listing: serde_json::json!({"models": []}),
+    };
+    let metrics = Metrics::new(&ROUTES).expect("metrics");
+    let s = Service::new(metrics, ServiceConfig::default());
+    s.install(Arc::new(engine), catalog);
+    s
+}
+
+fn png(img: DynamicImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png).expect("encodes");
+    out
+}
+
+fn rgb_png(w: u32, h: u32) -> Vec<u8> {
+    png(DynamicImage::ImageRgb8(image::RgbImage::new(w, h)))
+}
+
+fn depth_png(w: u32, h: u32, mm: u16) -> Vec<u8> {
+    png(DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(w, h, image::Luma([mm]))))
+}
+
+const CAMERA: &[u8] = br#"{"fx": 600, "fy": 600, "cx": 320, "cy": 240, "depth_scale": 0.001}"#;
+
+fn multipart(parts: &[(&str, &[u8])]) -> Request<Body> {
+    let boundary = "XcutposeBoundaryX";
+    let mut body = Vec::new();
+    for (name, bytes) in parts {
+        body.extend_from_slice(format!("--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\nContent-Type: application/octet-stream\r\n\r\n").as_bytes());
+        body.extend_from_slice(bytes);
+        body.extend_from_slice(b"\r\n");
+    }
+    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+    Request::post("/v1/cut-poses")
+        .header("content-type", format!("multipart/form-data; boundary={boundary}"))
+        .body(Body::from(body))
+        .expect("request")
+}
+
+async fn send(
+    app: &axum::Router,
+    req: Request<Body>,
+) -> (StatusCode, serde_json::Value, axum::http::HeaderMap) {
+    let resp = app.clone().oneshot(req).await.expect("infallible");
+    let status = resp.status();
+    let headers = resp.headers().clone();
+    let bytes = axum::body::to_bytes(resp.into_body(), 1 << 24).await.expect("body");
+    let json = serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null);
+    (status, json, headers)
+}
+
+async fn good(app: &axum::Router) -> serde_json::Value {
+    let (rgb, depth) = (rgb_png(640, 480), depth_png(640, 480, 500));
+    let (status, json, headers) =
+        send(app, multipart(&[("rgb", &rgb), ("depth", &depth), ("camera", CAMERA)])).await;
+    assert_eq!(status, StatusCode::OK, "{json}");
+    assert!(headers.get("server-timing").is_some());
+    json
+}
+
+#[tokio::test]
+async fn good_frame_returns_a_cut_pose_with_timings() {
+    let app = router(service(), &HttpConfig::default());
+    let json = good(&app).await;
+    let t = &json["targets"][0];
+    assert_eq!(t["class"], "tomato");
+    assert_eq!(t["bbox"], serde_json::json!([260.0, 100.0, 380.0, 340.0]));
+    let pose = &t["cut_pose"];
+    assert!(pose["position"][2].as_f64().is_some_and(|z| (z - 0.5).abs() < 1e-6), "{pose}");
+    assert!(json["timings_ms"]["infer:det"].is_number());
+    assert_eq!(json["models"]["keypoints"], "kp");
+}
+
+#[tokio::test]
+async fn every_bad_input_gets_its_status_and_the_server_stays_healthy() {
+    let app = router(service(), &HttpConfig { max_body_bytes: 2 * 1024 * 1024 });
+    let rgb = rgb_png(640, 480);
+    let depth = depth_png(640, 480, 500);
+    let truncated = &rgb[..rgb.len() / 2];
+    let depth8 = png(DynamicImage::ImageLuma8(image::GrayImage::new(640, 480)));
+    let small_depth = depth_png(320, 240, 500);
+    let zero_fx = br#"{"fx": 0, "fy": 600, "cx": 320, "cy": 240}"#;
+    let huge = br#"{"fx": NaN, "fy": 600, "cx": 320, "cy": 240}"#;
+    let big = vec![7u8; 3 * 1024 * 1024];
+    let cases: Vec<(&str, Request<Body>, StatusCode)> = vec![
+        (
+            "truncated png",
+            multipart(&[("rgb", truncated), ("depth", &depth), ("camera", CAMERA)]),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            "8-bit depth",
+            multipart(&[("rgb", &rgb), ("depth", &depth8), ("camera", CAMERA)]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "mismatched sizes",
+            multipart(&[("rgb", &rgb), ("depth", &small_depth), ("camera", CAMERA)]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        ("missing rgb", multipart(&[("depth", &depth), ("camera", CAMERA)]), StatusCode::BAD_REQUEST),
+        ("missing camera", multipart(&[("rgb", &rgb), ("depth", &depth)]), StatusCode::BAD_REQUEST),
+        (
+            "zero focal",
+            multipart(&[("rgb", &rgb), ("depth", &depth), ("camera", zero_fx)]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "non-finite focal",
+            multipart(&[("rgb", &rgb), ("depth", &depth), ("camera", huge)]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "empty rgb",
+            multipart(&[("rgb", b""), ("depth", &depth), ("camera", CAMERA)]),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            "not an image",
+            multipart(&[("rgb", b"GIF89a-nope"), ("camera", CAMERA)]),
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        ),
+        ("oversize body", multipart(&[("rgb", &big)]), StatusCode::PAYLOAD_TOO_LARGE),
+        ("bad options json", multipart(&[("rgb", &rgb), ("options", b"{")]), StatusCode::BAD_REQUEST),
+        (
+            "unknown option",
+            multipart(&[("rgb", &rgb), ("options", br#"{"confidence": 0.5}"#)]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "conf out of range",
+            multipart(&[("rgb", &rgb), ("options", br#"{"conf": 2}"#)]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "unknown model",
+            multipart(&[("rgb", &rgb), ("options", br#"{"detector": "nope"}"#)]),
+            StatusCode::NOT_FOUND,
+        ),
+        (
+            "unknown pipeline",
+            multipart(&[("rgb", &rgb), ("options", br#"{"pipeline": "kiwi"}"#)]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "not rigid base",
+            multipart(&[
+                ("rgb", &rgb),
+                ("options", br#"{"base_from_camera": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#),
+            ]),
+            StatusCode::UNPROCESSABLE_ENTITY,
+        ),
+        (
+            "not multipart",
+            Request::post("/v1/cut-poses")
+                .header("content-type", "application/json")
+                .body(Body::from("{}"))
+                .expect("req"),
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        ),
+    ];
+    for (name, req, want) in cases {
+        let (status, json, _) = send(&app, req).await;
+        assert_eq!(status, want, "{name}: {json}");
+        assert!(json["error"].is_string() && json["type"].is_string(), "{name}: JSON error body, got {json}");
+        good(&app).await;
+    }
+    let (status, _, _) = send(&app, Request::get("/health/ready").body(Body::empty()).expect("req")).await;
+    assert_eq!(status, StatusCode::OK);
+}
+
+#[tokio::test]
+async fn base_frame_variants_come_back_with_a_transform() {
+    let app = router(service(), &HttpConfig::default());
+    let (rgb, depth) = (rgb_png(640, 480), depth_png(640, 480, 500));
+    let options = br#"{"base_from_camera": [[1,0,0,0.5],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#;
+    let (status, json, _) =
+        send(&app, multipart(&[("rgb", &rgb), ("depth", &depth), ("camera", CAMERA), ("options", options)]))
+            .await;
+    assert_eq!(status, StatusCode::OK);
+    let pose = &json["targets"][0]["cut_pose"];
+    let dx =
+        pose["position_base"][0].as_f64().unwrap_or(f64::NAN) - pose["position"][0].as_f64().unwrap_or(0.0);
+    assert!((dx - 0.5).abs() < 1e-9, "{pose}");
+}
+
+#[tokio::test]
+async fn readiness_is_503_until_models_are_installed_and_metrics_are_preregistered() {
+    let metrics = Metrics::new(&ROUTES).expect("metrics");
+    let s = Service::new(metrics, ServiceConfig::default());
+    let app = router(s.clone(), &HttpConfig::default());
+    let (status, _, _) = send(&app, Request::get("/health/ready").body(Body::empty()).expect("req")).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+    let (status, _, _) = send(&app, Request::get("/health/live").body(Body::empty()).expect("req")).await;
+    assert_eq!(status, StatusCode::OK);
+    let rgb = rgb_png(8, 8);
+    let (status, json, headers) = send(&app, multipart(&[("rgb", &rgb)])).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{json}");
+    assert!(headers.get("retry-after").is_some());
+    let resp =
+        app.clone().oneshot(Request::get("/metrics").body(Body::empty()).expect("req")).await.expect("ok");
+    let text =
+        String::from_utf8(axum::body::to_bytes(resp.into_body(), 1 << 20).await.expect("body").to_vec())
+            .expect("utf8");
+    assert!(text.contains("cutpose_requests_total{route=\"/v1/cut-poses\",status=\"200\"} 0"), "{text}");
+    assert!(text.contains("cutpose_stage_seconds_bucket{stage=\"decode\""));
+    assert!(text.contains("cutpose_requests_in_flight 0"));
+}
