@@ -22,10 +22,10 @@ fn limits() -> Limits {
     l
 }
 
-fn reader<'a>(
-    part: &str,
-    bytes: &'a [u8],
-) -> Result<(ImageReader<Cursor<&'a [u8]>>, ImageFormat), ServiceError> {
+/// An image reader over an in-memory part.
+type Reader<'a> = ImageReader<Cursor<&'a [u8]>>;
+
+fn reader<'a>(part: &str, bytes: &'a [u8]) -> Result<(Reader<'a>, ImageFormat), ServiceError> {
     if bytes.is_empty() {
         return Err(ServiceError::Malformed(format!("part '{part}' is empty")));
     }
@@ -39,11 +39,7 @@ fn reader<'a>(
     Ok((r, format))
 }
 
-fn decode(
-    part: &str,
-    r: ImageReader<Cursor<&[u8]>>,
-    format: ImageFormat,
-) -> Result<DynamicImage, ServiceError> {
+fn decode(part: &str, r: Reader<'_>, format: ImageFormat) -> Result<DynamicImage, ServiceError> {
     r.decode().map_err(|e| match e {
         image::ImageError::Limits(_) => {
             ServiceError::TooLarge(format!("part '{part}' is larger than {MAX_IMAGE_SIDE} pixels on a side"))
