@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::engine::Engine;
-use cutpose_core::formats::{ModelRole, ModelSpec};
+use cutpose_core::formats::{ModelRole, ModelSpec, TensorInfo};
 use cutpose_core::pipeline::Timings;
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato};
 use cutpose_core::pose::rigid_from_rows;
@@ -31,11 +31,22 @@ pub struct PipelineDefaults {
     pub grape: Option<(String, String)>,
 }
 
+/// A model's graph I/O as loaded (for KServe model metadata and input checks).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelIo {
+    /// Inputs in graph order.
+    pub inputs: Vec<TensorInfo>,
+    /// Outputs in graph order.
+    pub outputs: Vec<TensorInfo>,
+}
+
 /// What the service knows about its models.
 #[derive(Debug, Clone)]
 pub struct Catalog {
     /// Every model's spec, by name.
     pub specs: HashMap<String, ModelSpec>,
+    /// Every model's graph I/O, by name.
+    pub io: HashMap<String, ModelIo>,
     /// Default models of each pipeline.
     pub pipelines: PipelineDefaults,
     /// `GET /v1/models` body (what `models list` prints).

@@ -70,6 +70,7 @@ fn service() -> Service {
     .into();
     let catalog = Catalog {
         specs,
+        io: HashMap::new(),
         pipelines: PipelineDefaults { tomato: Some(("det".into(), Some("kp".into()))), grape: None },
         listing: serde_json::json!({"models": []}),
     };
