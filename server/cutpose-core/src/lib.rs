@@ -16,6 +16,8 @@
 //! - [`frame`], [`target`] — what pipelines take and return.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
+//! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
+//! - [`track`] — targets tracked across the frames of a stream, with filtered cut points.
 
 pub mod boxes;
 pub mod camera;
@@ -29,4 +31,6 @@ pub mod pose;
 pub mod preprocess;
 pub mod pyliteral;
 pub mod target;
+pub mod temporal;
 pub mod testing;
+pub mod track;
