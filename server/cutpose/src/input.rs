@@ -168,6 +168,12 @@ pub fn parse_camera(bytes: &[u8]) -> Result<CameraIntrinsics, ServiceError> {
             "part 'camera' needs numbers fx, fy, cx, cy (and optional depth_scale): {e}"
         ))
     })?;
+    check_camera(camera)
+}
+
+/// Validates intrinsics however they arrived (finite values, positive focal lengths and
+/// depth scale).
+pub fn check_camera(camera: CameraIntrinsics) -> Result<CameraIntrinsics, ServiceError> {
     camera.validate().map_err(|e| ServiceError::Invalid(e.to_string()))?;
     Ok(camera)
 }

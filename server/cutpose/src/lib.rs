@@ -4,16 +4,20 @@
 //! # Layout
 //! - [`cli`] — the clap command line, converted to plain configs.
 //! - [`service`] — the transport-neutral service value (frame in, cut poses out).
-//! - [`error`] — its one error kind; mapped to HTTP in [`http`].
+//! - [`error`] — its one error kind; mapped to HTTP in [`http`] and to gRPC in [`grpc`].
 //! - [`input`] — frames from bytes: images, depth, intrinsics.
-//! - [`http`] — the axum transport.
+//! - [`http`] — the axum transport (with KServe v2 under `/v2`).
+//! - [`grpc`] — the tonic transport: `cutpose.v1`, KServe v2 `inference`, health, reflection.
+//! - [`kserve`] — the KServe v2 / Open Inference Protocol, shared by both transports.
 //! - [`metrics`] — Prometheus series.
 //! - [`serve`] — wiring: load the repository, bind, serve, shut down.
 
 pub mod cli;
 pub mod error;
+pub mod grpc;
 pub mod http;
 pub mod input;
+pub mod kserve;
 pub mod metrics;
 pub mod serve;
 pub mod service;

@@ -9,6 +9,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use cutpose_core::boxes::NmsParams;
+use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::engine::Engine;
 use cutpose_core::formats::{ModelRole, ModelSpec, TensorInfo};
 use cutpose_core::pipeline::Timings;
@@ -113,6 +114,8 @@ pub struct FrameRequest {
     pub depth: Option<Vec<u8>>,
     /// The camera JSON.
     pub camera: Option<Vec<u8>>,
+    /// Already-parsed intrinsics (gRPC); checked like the JSON, and used instead of it.
+    pub intrinsics: Option<CameraIntrinsics>,
     /// Parsed options.
     pub options: RequestOptions,
 }
@@ -284,7 +287,11 @@ pub fn process_frame(
 
     let mut timings = Timings::default();
     let frame = timings.time("decode", || -> Result<_, ServiceError> {
-        let camera = request.camera.as_deref().map(input::parse_camera).transpose()?;
+        let camera = match (request.intrinsics, request.camera.as_deref()) {
+            (Some(c), _) => Some(input::check_camera(c)?),
+            (None, Some(json)) => Some(input::parse_camera(json)?),
+            (None, None) => None,
+        };
         let rgb = input::decode_rgb(&request.rgb)?;
         let depth = match &request.depth {
             Some(bytes) => {

@@ -4,9 +4,11 @@
 //! - [`cut_poses`] — `POST /v1/cut-poses` (multipart frame in, cut poses out).
 //! - [`health`] — `/health/live`, `/health/ready`.
 //! - [`models`] — `GET /v1/models`, `GET /metrics`.
+//! - [`kserve`] — the KServe v2 / Open Inference Protocol under `/v2`.
 
 mod cut_poses;
 mod health;
+pub mod kserve;
 mod models;
 
 use axum::Router;
@@ -21,8 +23,18 @@ use crate::error::ServiceError;
 use crate::service::Service;
 
 /// Routes counted in `cutpose_requests_total`, pre-registered at start.
-pub const ROUTES: [&str; 6] =
-    ["/v1/cut-poses", "/v1/models", "/health/live", "/health/ready", "/metrics", "other"];
+pub const ROUTES: [&str; 10] = [
+    "/v1/cut-poses",
+    "/v1/models",
+    "/health/live",
+    "/health/ready",
+    "/metrics",
+    "/v2/health/live",
+    "/v2/health/ready",
+    "/v2/models/{name}/infer",
+    "/v2/models/{name}/versions/{version}/infer",
+    "other",
+];
 
 /// HTTP settings.
 #[derive(Debug, Clone)]
@@ -96,6 +108,15 @@ pub fn router(service: Service, config: &HttpConfig) -> Router {
         .route("/health/live", get(health::live))
         .route("/health/ready", get(health::ready))
         .route("/metrics", get(models::metrics))
+        .route("/v2", get(kserve::server_metadata))
+        .route("/v2/health/live", get(kserve::live))
+        .route("/v2/health/ready", get(kserve::ready))
+        .route("/v2/models/{name}", get(kserve::model_metadata))
+        .route("/v2/models/{name}/versions/{version}", get(kserve::model_metadata))
+        .route("/v2/models/{name}/ready", get(kserve::model_ready))
+        .route("/v2/models/{name}/versions/{version}/ready", get(kserve::model_ready))
+        .route("/v2/models/{name}/infer", post(kserve::infer))
+        .route("/v2/models/{name}/versions/{version}/infer", post(kserve::infer))
         .fallback(fallback)
         .layer(middleware::from_fn_with_state(service.clone(), count_requests))
         .layer(DefaultBodyLimit::max(config.max_body_bytes))

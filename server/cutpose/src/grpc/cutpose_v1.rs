@@ -1,0 +1,48 @@
+//! `cutpose.v1.CutPoseService`: unary cut poses, the tracked stream, the model listing.
+
+use tonic::{Request, Response, Status, Streaming};
+
+use super::pb::cutpose as pb;
+use super::{convert, stream};
+use crate::service::Service;
+
+/// The `cutpose.v1.CutPoseService` implementation over a [`Service`].
+#[derive(Clone)]
+pub struct CutPoseApi {
+    service: Service,
+}
+
+impl CutPoseApi {
+    /// The API over `service`.
+    pub fn new(service: Service) -> Self {
+        Self { service }
+    }
+}
+
+#[tonic::async_trait]
+impl pb::cut_pose_service_server::CutPoseService for CutPoseApi {
+    async fn detect_cut_poses(
+        &self,
+        request: Request<pb::FrameRequest>,
+    ) -> Result<Response<pb::CutPoseResponse>, Status> {
+        let request = convert::frame_request(request.into_inner())?;
+        let response = self.service.cut_poses(request).await?;
+        Ok(Response::new(convert::response(&response)))
+    }
+
+    type StreamCutPosesStream = stream::ResultStream;
+
+    async fn stream_cut_poses(
+        &self,
+        request: Request<Streaming<pb::StreamFrame>>,
+    ) -> Result<Response<Self::StreamCutPosesStream>, Status> {
+        Ok(Response::new(stream::spawn(self.service.clone(), request.into_inner())))
+    }
+
+    async fn list_models(
+        &self,
+        _request: Request<pb::ListModelsRequest>,
+    ) -> Result<Response<pb::ListModelsResponse>, Status> {
+        Ok(Response::new(convert::list_models(self.service.catalog()?)))
+    }
+}

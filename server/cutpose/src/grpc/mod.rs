@@ -1,0 +1,215 @@
+//! The gRPC transport (tonic): thin adapters over the one [`Service`], served with
+//! `grpc.health.v1` and server reflection.
+//!
+//! # Layout
+//! - [`pb`] — code generated from `proto/` (`cutpose.v1`, KServe `inference`).
+//! - [`cutpose_v1`] — `cutpose.v1.CutPoseService`: unary, stream, model listing.
+//! - [`stream`] — the per-stream task: frames in order, tracking, error results.
+//! - [`convert`] — `cutpose.v1` messages to and from the service's types.
+//! - [`codec`] — protobuf codec: a message that does not parse is `INVALID_ARGUMENT`.
+//! - [`kserve`] — `inference.GRPCInferenceService` (KServe v2 / Open Inference Protocol).
+//!
+//! # Errors
+//! [`ServiceError`] maps to a status once, here: `Malformed`, `UnsupportedMedia` and
+//! `Invalid` → `INVALID_ARGUMENT`; `TooLarge` → `RESOURCE_EXHAUSTED` (what grpc-go and gRPC
+//! C++ answer a message over the size limit with); `NotFound` → `NOT_FOUND`; `Overloaded` →
+//! `RESOURCE_EXHAUSTED`; `Unavailable` → `UNAVAILABLE`; `Internal` → `INTERNAL` with the
+//! generic text "internal error" (the detail is logged, never sent). A request that is not
+//! valid protobuf is `INVALID_ARGUMENT` too ([`codec`]). Every error status
+//! carries the error kind (the HTTP body's `type`) in the `cutpose-error-type` metadata,
+//! so a client can tell `payload_too_large` from `overloaded`.
+//!
+//! # Health
+//! `grpc.health.v1.Health` reports `NOT_SERVING` for the server (`""`) and each service
+//! until [`Service::is_ready`] (every model loaded and warm), then `SERVING`;
+//! [`watch_readiness`] flips it, and [`serve`] sets `NOT_SERVING` again on shutdown.
+
+pub mod codec;
+pub mod convert;
+pub mod cutpose_v1;
+pub mod kserve;
+pub mod stream;
+
+use std::future::Future;
+use std::pin::pin;
+use std::task::{Context, Waker};
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio_stream::StreamExt;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::metadata::MetadataValue;
+use tonic::service::Routes;
+use tonic::{Code, Status};
+use tonic_health::ServingStatus;
+use tonic_health::server::HealthReporter;
+
+use crate::error::ServiceError;
+use crate::service::Service;
+
+/// Code generated from `proto/` by `build.rs`.
+#[allow(missing_docs, clippy::all, clippy::pedantic)]
+pub mod pb {
+    /// `cutpose.v1`.
+    pub mod cutpose {
+        tonic::include_proto!("cutpose.v1");
+    }
+    /// `inference`: the KServe v2 gRPC protocol.
+    pub mod inference {
+        tonic::include_proto!("inference");
+    }
+}
+
+/// The encoded descriptor set of `proto/` (with its imports), for reflection.
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/cutpose_descriptor.bin"));
+
+/// Largest message decoded or encoded, bytes (tonic's default of 4 MiB is less than one
+/// 1280×720 frame with raw float depth).
+pub const MAX_MESSAGE_BYTES: usize = 32 * 1024 * 1024;
+
+/// How often [`watch_readiness`] looks at the service.
+pub const READINESS_POLL: Duration = Duration::from_millis(100);
+
+/// The names whose health is reported: the whole server (`""`) and each service.
+pub const HEALTH_NAMES: [&str; 3] = [
+    "",
+    pb::cutpose::cut_pose_service_server::SERVICE_NAME,
+    pb::inference::grpc_inference_service_server::SERVICE_NAME,
+];
+
+/// Metadata key carrying the error kind of an error status.
+pub const ERROR_TYPE_KEY: &str = "cutpose-error-type";
+
+impl From<ServiceError> for Status {
+    fn from(e: ServiceError) -> Self {
+        let code = match &e {
+            ServiceError::Malformed(_) | ServiceError::UnsupportedMedia(_) | ServiceError::Invalid(_) => {
+                Code::InvalidArgument
+            }
+            ServiceError::TooLarge(_) | ServiceError::Overloaded(_) => Code::ResourceExhausted,
+            ServiceError::NotFound(_) => Code::NotFound,
+            ServiceError::Unavailable(_) => Code::Unavailable,
+            ServiceError::Internal(detail) => {
+                tracing::error!(%detail, "internal error");
+                Code::Internal
+            }
+        };
+        // Internal's Display is the generic text.
+        let mut status = Status::new(code, e.to_string());
+        status.metadata_mut().insert(ERROR_TYPE_KEY, MetadataValue::from_static(e.kind()));
+        status
+    }
+}
+
+/// Sets a status on a reporter nobody else holds yet, without a runtime: its lock is free,
+/// so the future completes on its first poll.
+fn set_status_now(reporter: &HealthReporter, name: &str, status: ServingStatus) {
+    let fut = pin!(reporter.set_service_status(name, status));
+    if fut.poll(&mut Context::from_waker(Waker::noop())).is_pending() {
+        tracing::warn!(service = name, "health status not set at start");
+    }
+}
+
+/// Every gRPC service over `service`: `cutpose.v1.CutPoseService`,
+/// `inference.GRPCInferenceService`, `grpc.health.v1.Health` (reporting `NOT_SERVING`
+/// until something flips it, see [`watch_readiness`]) and reflection (v1 and v1alpha).
+/// Returns the health reporter with the routes.
+pub fn routes_and_health(service: Service) -> (Routes, HealthReporter) {
+    let (reporter, health) = tonic_health::server::health_reporter();
+    for name in HEALTH_NAMES {
+        set_status_now(&reporter, name, ServingStatus::NotServing);
+    }
+    let mut builder = Routes::builder();
+    builder
+        .add_service(
+            pb::cutpose::cut_pose_service_server::CutPoseServiceServer::new(cutpose_v1::CutPoseApi::new(
+                service.clone(),
+            ))
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+        )
+        .add_service(
+            pb::inference::grpc_inference_service_server::GrpcInferenceServiceServer::new(
+                kserve::InferenceApi::new(service),
+            )
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+        )
+        .add_service(health);
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    // A descriptor set that does not parse is a build fault; serve without reflection then.
+    match reflection().build_v1() {
+        Ok(r) => {
+            builder.add_service(r);
+        }
+        Err(e) => tracing::error!(error = %e, "gRPC reflection (v1) disabled"),
+    }
+    match reflection().build_v1alpha() {
+        Ok(r) => {
+            builder.add_service(r);
+        }
+        Err(e) => tracing::error!(error = %e, "gRPC reflection (v1alpha) disabled"),
+    }
+    (builder.routes(), reporter)
+}
+
+/// [`routes_and_health`], with [`watch_readiness`] spawned on the current tokio runtime
+/// (outside one, health stays `NOT_SERVING`).
+pub fn routes(service: Service) -> Routes {
+    let (routes, reporter) = routes_and_health(service.clone());
+    match tokio::runtime::Handle::try_current() {
+        Ok(handle) => {
+            handle.spawn(watch_readiness(reporter, service));
+        }
+        Err(_) => tracing::warn!("no tokio runtime: gRPC health stays NOT_SERVING"),
+    }
+    routes
+}
+
+/// Looks at the service every [`READINESS_POLL`] and, once it is ready, reports every name
+/// of [`HEALTH_NAMES`] `SERVING` and returns.
+pub async fn watch_readiness(reporter: HealthReporter, service: Service) {
+    let mut tick = tokio::time::interval(READINESS_POLL);
+    while !service.is_ready() {
+        tick.tick().await;
+    }
+    for name in HEALTH_NAMES {
+        reporter.set_service_status(name, ServingStatus::Serving).await;
+    }
+}
+
+/// Serves every gRPC service on `listener` until `shutdown` resolves, then reports
+/// `NOT_SERVING`, stops accepting and lets the calls in flight finish.
+pub async fn serve(
+    listener: TcpListener,
+    service: Service,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    let (routes, reporter) = routes_and_health(service.clone());
+    let watcher = tokio::spawn(watch_readiness(reporter.clone(), service)).abort_handle();
+    let stop_watching = watcher.clone();
+    let shutdown = async move {
+        shutdown.await;
+        stop_watching.abort();
+        for name in HEALTH_NAMES {
+            reporter.set_service_status(name, ServingStatus::NotServing).await;
+        }
+    };
+    // Small messages of a stream must not wait for Nagle's algorithm.
+    let incoming = TcpListenerStream::new(listener).map(|conn| {
+        if let Ok(c) = &conn {
+            let _ = c.set_nodelay(true);
+        }
+        conn
+    });
+    let result = tonic::transport::Server::builder()
+        .add_routes(routes)
+        .serve_with_incoming_shutdown(incoming, shutdown)
+        .await;
+    watcher.abort();
+    result
+}

@@ -1,0 +1,256 @@
+//! Shared helpers: a service over a fake engine (the tomato models of `http_router.rs` and
+//! a small `double` model with all three datatypes), frames, HTTP calls, a gRPC server on
+//! a loopback port.
+
+use std::collections::HashMap;
+use std::io::Cursor;
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use axum::body::Body;
+use axum::http::{HeaderMap, Request, StatusCode};
+use cutpose::http::ROUTES;
+use cutpose::metrics::Metrics;
+use cutpose::service::{Catalog, ModelIo, PipelineDefaults, Service, ServiceConfig};
+use cutpose_core::boxes::NmsParams;
+use cutpose_core::engine::{EngineError, NamedTensors, Tensor, output};
+use cutpose_core::formats::{ElementType, ModelFormat, ModelRole, ModelSpec, TensorInfo};
+use cutpose_core::testing::FakeEngine;
+use image::{DynamicImage, ImageFormat};
+use ndarray::{Array1, Array3};
+use tokio::sync::oneshot;
+use tower::ServiceExt;
+
+fn spec(name: &str, role: ModelRole, format: ModelFormat, h: usize, w: usize) -> ModelSpec {
+    ModelSpec {
+        name: name.to_string(),
+        role,
+        format,
+        input_h: h,
+        input_w: w,
+        class_names: vec!["tomato".to_string()],
+        keypoint_names: ["branch_point", "abscission", "calyx", "fruit_center"].map(String::from).to_vec(),
+        nms: NmsParams::default(),
+        keypoint_threshold: 0.3,
+        simcc_split_ratio: 2.0,
+        max_batch: 8,
+    }
+}
+
+/// One box `[160, 150, 60, 120]` (cx, cy, w, h in input pixels) at score 0.9, per image.
+fn detector(inputs: &NamedTensors) -> Result<NamedTensors, EngineError> {
+    let b = inputs[0].1.shape()[0];
+    let mut out = Array3::<f32>::zeros((b, 5, 4));
+    for i in 0..b {
+        for (c, v) in [160.0, 150.0, 60.0, 120.0, 0.9].iter().enumerate() {
+            out[[i, c, 0]] = *v;
+        }
+    }
+    Ok(vec![("output0".to_string(), Tensor::F32(out.into_dyn()))])
+}
+
+fn simcc(inputs: &NamedTensors) -> Result<NamedTensors, EngineError> {
+    let b = inputs[0].1.shape()[0];
+    let mut x = Array3::<f32>::zeros((b, 4, 384));
+    let mut y = Array3::<f32>::zeros((b, 4, 512));
+    for i in 0..b {
+        for (k, (px, py)) in [(96, 40), (96, 70), (100, 100), (98, 160)].iter().enumerate() {
+            x[[i, k, px * 2]] = 0.9;
+            y[[i, k, py * 2]] = 0.9;
+        }
+    }
+    Ok(vec![
+        ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
+        ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
+    ])
+}
+
+/// `y = k·x + 1` (FP32 `x` [B, 3], INT32 `k` [1]) and `argmax` (INT64 [B], per row of x).
+fn double(inputs: &NamedTensors) -> Result<NamedTensors, EngineError> {
+    let bad = |reason: &str| EngineError::BadInput { model: "double".into(), reason: reason.into() };
+    let x = output(inputs, "x").and_then(Tensor::as_f32).ok_or_else(|| bad("x"))?;
+    let k = match output(inputs, "k") {
+        Some(Tensor::I32(a)) => a.iter().next().copied().ok_or_else(|| bad("k"))?,
+        _ => return Err(bad("k")),
+    };
+    let y = x.mapv(|v| v * k as f32 + 1.0);
+    let argmax: Array1<i64> = x
+        .outer_iter()
+        .map(|row| {
+            row.iter()
+                .enumerate()
+                .fold((0, f32::MIN), |best, (i, v)| if *v > best.1 { (i, *v) } else { best })
+                .0 as i64
+        })
+        .collect();
+    Ok(vec![("y".to_string(), Tensor::F32(y)), ("argmax".to_string(), Tensor::I64(argmax.into_dyn()))])
+}
+
+fn info(name: &str, dtype: ElementType, shape: &[Option<usize>]) -> TensorInfo {
+    TensorInfo { name: name.to_string(), dtype, shape: shape.to_vec() }
+}
+
+/// The catalog of the fake engine.
+pub fn catalog() -> Catalog {
+    let f32_ = ElementType::F32;
+    let specs: HashMap<String, ModelSpec> = [
+        ("det".to_string(), spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320)),
+        ("kp".to_string(), spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192)),
+        ("double".to_string(), spec("double", ModelRole::Detector, ModelFormat::Yolov8, 1, 3)),
+    ]
+    .into();
+    let io: HashMap<String, ModelIo> = [
+        (
+            "det".to_string(),
+            ModelIo {
+                inputs: vec![info("images", f32_, &[None, Some(3), Some(320), Some(320)])],
+                outputs: vec![info("output0", f32_, &[None, Some(5), None])],
+            },
+        ),
+        (
+            "kp".to_string(),
+            ModelIo {
+                inputs: vec![info("input", f32_, &[None, Some(3), Some(256), Some(192)])],
+                outputs: vec![
+                    info("simcc_x", f32_, &[None, Some(4), Some(384)]),
+                    info("simcc_y", f32_, &[None, Some(4), Some(512)]),
+                ],
+            },
+        ),
+        (
+            "double".to_string(),
+            ModelIo {
+                inputs: vec![info("x", f32_, &[None, Some(3)]), info("k", ElementType::I32, &[Some(1)])],
+                outputs: vec![info("y", f32_, &[None, Some(3)]), info("argmax", ElementType::I64, &[None])],
+            },
+        ),
+    ]
+    .into();
+    Catalog {
+        specs,
+        io,
+        pipelines: PipelineDefaults { tomato: Some(("det".into(), Some("kp".into()))), grape: None },
+        listing: serde_json::json!({"models": ["det", "kp", "double"]}),
+    }
+}
+
+/// A service with no models yet.
+pub fn empty_service() -> Service {
+    Service::new(Metrics::new(&ROUTES).expect("metrics"), ServiceConfig::default())
+}
+
+/// Installs the fake engine.
+pub fn install(s: &Service) {
+    let engine =
+        FakeEngine::new().with_model("det", detector).with_model("kp", simcc).with_model("double", double);
+    assert!(s.install(Arc::new(engine), catalog()));
+}
+
+/// A ready service over the fake engine.
+pub fn service() -> Service {
+    let s = empty_service();
+    install(&s);
+    s
+}
+
+fn png(img: DynamicImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png).expect("encodes");
+    out
+}
+
+/// A black 640×480 RGB PNG.
+pub fn rgb_png() -> Vec<u8> {
+    png(DynamicImage::ImageRgb8(image::RgbImage::new(640, 480)))
+}
+
+/// A flat 640×480 16-bit depth PNG at `mm` millimetres.
+pub fn depth_png(mm: u16) -> Vec<u8> {
+    png(DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(640, 480, image::Luma([mm]))))
+}
+
+/// The camera of every frame, as the HTTP JSON part.
+pub const CAMERA: &[u8] = br#"{"fx": 600, "fy": 600, "cx": 320, "cy": 240, "depth_scale": 0.001}"#;
+
+/// `POST /v1/cut-poses` with the given parts.
+pub fn multipart(parts: &[(&str, &[u8])]) -> Request<Body> {
+    let boundary = "XcutposeBoundaryX";
+    let mut body = Vec::new();
+    for (name, bytes) in parts {
+        body.extend_from_slice(
+            format!(
+                "--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\nContent-Type: application/octet-stream\r\n\r\n"
+            )
+            .as_bytes(),
+        );
+        body.extend_from_slice(bytes);
+        body.extend_from_slice(b"\r\n");
+    }
+    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+    Request::post("/v1/cut-poses")
+        .header("content-type", format!("multipart/form-data; boundary={boundary}"))
+        .body(Body::from(body))
+        .expect("request")
+}
+
+/// An HTTP answer: status, headers, raw body and the body as JSON (null if it is not).
+pub struct HttpAnswer {
+    /// Status.
+    pub status: StatusCode,
+    /// Headers.
+    pub headers: HeaderMap,
+    /// Body bytes.
+    pub body: Vec<u8>,
+    /// Body as JSON, or null.
+    pub json: serde_json::Value,
+}
+
+/// Sends `req` through the router.
+pub async fn send(app: &axum::Router, req: Request<Body>) -> HttpAnswer {
+    let resp = app.clone().oneshot(req).await.expect("infallible");
+    let status = resp.status();
+    let headers = resp.headers().clone();
+    let body = axum::body::to_bytes(resp.into_body(), 1 << 26).await.expect("body").to_vec();
+    let json = serde_json::from_slice(&body).unwrap_or(serde_json::Value::Null);
+    HttpAnswer { status, headers, body, json }
+}
+
+/// A gRPC server over `service` on a loopback port; dropping `stop` shuts it down.
+pub struct GrpcServer {
+    /// Where it listens.
+    pub addr: SocketAddr,
+    /// Send (or drop) to shut down.
+    pub stop: Option<oneshot::Sender<()>>,
+    /// The server task.
+    pub task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+}
+
+impl GrpcServer {
+    /// Binds 127.0.0.1:0 and serves.
+    pub async fn start(service: Service) -> Self {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+        let addr = listener.local_addr().expect("addr");
+        let (tx, rx) = oneshot::channel::<()>();
+        let task = tokio::spawn(cutpose::grpc::serve(listener, service, async move {
+            let _ = rx.await;
+        }));
+        Self { addr, stop: Some(tx), task }
+    }
+
+    /// A channel to the server.
+    pub async fn channel(&self) -> tonic::transport::Channel {
+        tonic::transport::Channel::from_shared(format!("http://{}", self.addr))
+            .expect("uri")
+            .connect()
+            .await
+            .expect("connects")
+    }
+
+    /// Shuts down and waits for the server to stop.
+    pub async fn shutdown(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        self.task.await.expect("task").expect("server ends cleanly");
+    }
+}
