@@ -10,6 +10,7 @@
 //! gRPC `INVALID_ARGUMENT`); an unknown model or version is [`ServiceError::NotFound`].
 
 use std::collections::HashSet;
+use std::time::Instant;
 
 use cutpose_core::engine::{NamedTensors, Tensor};
 use cutpose_core::formats::{ElementType, TensorInfo};
@@ -367,7 +368,9 @@ pub async fn infer(
     }
     let engine = service.engine()?.clone();
     let name = model.to_string();
+    let start = Instant::now();
     let outputs = service.run_blocking(move || engine.run(&name, inputs).map_err(ServiceError::from)).await?;
+    service.metrics().observe_stages(&[(format!("infer:{model}"), start.elapsed().as_secs_f64() * 1e3)]);
     if requested.is_empty() {
         return Ok(outputs);
     }

@@ -1,5 +1,6 @@
 //! `cutpose.v1.CutPoseService`: unary cut poses, the tracked stream, the model listing.
 
+use tokio::sync::watch;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::pb::cutpose as pb;
@@ -10,12 +11,13 @@ use crate::service::Service;
 #[derive(Clone)]
 pub struct CutPoseApi {
     service: Service,
+    closing: watch::Receiver<bool>,
 }
 
 impl CutPoseApi {
-    /// The API over `service`.
-    pub fn new(service: Service) -> Self {
-        Self { service }
+    /// The API over `service`; streams end once `closing` turns true.
+    pub fn new(service: Service, closing: watch::Receiver<bool>) -> Self {
+        Self { service, closing }
     }
 }
 
@@ -36,7 +38,7 @@ impl pb::cut_pose_service_server::CutPoseService for CutPoseApi {
         &self,
         request: Request<Streaming<pb::StreamFrame>>,
     ) -> Result<Response<Self::StreamCutPosesStream>, Status> {
-        Ok(Response::new(stream::spawn(self.service.clone(), request.into_inner())))
+        Ok(Response::new(stream::spawn(self.service.clone(), request.into_inner(), self.closing.clone())))
     }
 
     async fn list_models(

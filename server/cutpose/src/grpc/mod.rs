@@ -36,6 +36,7 @@ use std::task::{Context, Waker};
 use std::time::Duration;
 
 use tokio::net::TcpListener;
+use tokio::sync::watch;
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::metadata::MetadataValue;
@@ -113,8 +114,9 @@ fn set_status_now(reporter: &HealthReporter, name: &str, status: ServingStatus) 
 /// Every gRPC service over `service`: `cutpose.v1.CutPoseService`,
 /// `inference.GRPCInferenceService`, `grpc.health.v1.Health` (reporting `NOT_SERVING`
 /// until something flips it, see [`watch_readiness`]) and reflection (v1 and v1alpha).
-/// Returns the health reporter with the routes.
-pub fn routes_and_health(service: Service) -> (Routes, HealthReporter) {
+/// Returns the health reporter with the routes. Streams end (`UNAVAILABLE`) once `closing`
+/// turns true; one whose sender is dropped without sending never closes them.
+pub fn routes_and_health(service: Service, closing: watch::Receiver<bool>) -> (Routes, HealthReporter) {
     let (reporter, health) = tonic_health::server::health_reporter();
     for name in HEALTH_NAMES {
         set_status_now(&reporter, name, ServingStatus::NotServing);
@@ -124,6 +126,7 @@ pub fn routes_and_health(service: Service) -> (Routes, HealthReporter) {
         .add_service(
             pb::cutpose::cut_pose_service_server::CutPoseServiceServer::new(cutpose_v1::CutPoseApi::new(
                 service.clone(),
+                closing,
             ))
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES),
@@ -157,10 +160,12 @@ pub fn routes_and_health(service: Service) -> (Routes, HealthReporter) {
     (builder.routes(), reporter)
 }
 
-/// [`routes_and_health`], with [`watch_readiness`] spawned on the current tokio runtime
-/// (outside one, health stays `NOT_SERVING`).
+/// [`routes_and_health`] with streams that the server never ends, and [`watch_readiness`]
+/// spawned on the current tokio runtime (outside one, health stays `NOT_SERVING`). For
+/// embedding the services in another server; [`serve`] also ends streams at shutdown.
 pub fn routes(service: Service) -> Routes {
-    let (routes, reporter) = routes_and_health(service.clone());
+    let (_never, closing) = watch::channel(false);
+    let (routes, reporter) = routes_and_health(service.clone(), closing);
     match tokio::runtime::Handle::try_current() {
         Ok(handle) => {
             handle.spawn(watch_readiness(reporter, service));
@@ -183,18 +188,21 @@ pub async fn watch_readiness(reporter: HealthReporter, service: Service) {
 }
 
 /// Serves every gRPC service on `listener` until `shutdown` resolves, then reports
-/// `NOT_SERVING`, stops accepting and lets the calls in flight finish.
+/// `NOT_SERVING`, stops accepting, ends open streams with `UNAVAILABLE` (after their frame
+/// in progress) and lets the calls in flight finish.
 pub async fn serve(
     listener: TcpListener,
     service: Service,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), tonic::transport::Error> {
-    let (routes, reporter) = routes_and_health(service.clone());
+    let (close_streams, closing) = watch::channel(false);
+    let (routes, reporter) = routes_and_health(service.clone(), closing);
     let watcher = tokio::spawn(watch_readiness(reporter.clone(), service)).abort_handle();
     let stop_watching = watcher.clone();
     let shutdown = async move {
         shutdown.await;
         stop_watching.abort();
+        let _ = close_streams.send(true);
         for name in HEALTH_NAMES {
             reporter.set_service_status(name, ServingStatus::NotServing).await;
         }

@@ -7,6 +7,9 @@
 //! for a slow reader; past that the task stops reading frames (HTTP/2 flow control then
 //! slows the sender) rather than buffering without bound.
 //!
+//! When the server shuts down, each stream ends with `UNAVAILABLE` once its frame in
+//! progress is answered, so that draining does not wait for clients that stream forever.
+//!
 //! A frame that fails (bad image, invalid options, overloaded service, ...) yields a
 //! result carrying a [`pb::StreamError`] with the code a unary call would have got, and
 //! leaves the tracker untouched; the stream goes on. The stream itself ends with a status
@@ -22,7 +25,7 @@ use cutpose_core::pose::rigid_from_rows;
 use cutpose_core::target::Target;
 use cutpose_core::track::{Observation, Tracker};
 use nalgebra::{Isometry3, Point3};
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Status, Streaming};
 
@@ -37,11 +40,24 @@ pub const RESULTS_BUFFERED: usize = 4;
 /// The results of a stream, as tonic sends them.
 pub type ResultStream = ReceiverStream<Result<pb::StreamResult, Status>>;
 
-/// Starts the task of one stream and returns its results.
-pub fn spawn(service: Service, inbound: Streaming<pb::StreamFrame>) -> ResultStream {
+/// Starts the task of one stream and returns its results. Once `closing` turns true the
+/// stream ends with `UNAVAILABLE` after the frame in progress (so that a graceful
+/// shutdown does not wait for clients that stream forever).
+pub fn spawn(
+    service: Service,
+    inbound: Streaming<pb::StreamFrame>,
+    closing: watch::Receiver<bool>,
+) -> ResultStream {
     let (tx, rx) = mpsc::channel(RESULTS_BUFFERED);
-    tokio::spawn(run(service, inbound, tx));
+    tokio::spawn(run(service, inbound, tx, closing));
     ReceiverStream::new(rx)
+}
+
+/// Resolves when `closing` turns true; never, if its sender is gone without closing.
+async fn closed(closing: &mut watch::Receiver<bool>) {
+    if closing.wait_for(|c| *c).await.is_err() {
+        std::future::pending::<()>().await;
+    }
 }
 
 /// The frame targets are tracked in.
@@ -151,10 +167,19 @@ async fn run(
     service: Service,
     mut inbound: Streaming<pb::StreamFrame>,
     tx: mpsc::Sender<Result<pb::StreamResult, Status>>,
+    mut closing: watch::Receiver<bool>,
 ) {
     let mut tracking: Option<StreamTracker> = None;
     loop {
-        let mut msg = match inbound.message().await {
+        let next = tokio::select! {
+            biased;
+            () = closed(&mut closing) => {
+                let _ = tx.send(Err(Status::unavailable("the server is shutting down"))).await;
+                return;
+            }
+            next = inbound.message() => next,
+        };
+        let mut msg = match next {
             Ok(Some(msg)) => msg,
             Ok(None) => return,
             Err(status) => {

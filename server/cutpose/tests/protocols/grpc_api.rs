@@ -556,3 +556,24 @@ async fn kserve_metadata_and_model_listing() {
     assert_eq!(listing, json!({"models": ["det", "kp", "double"]}));
     server.shutdown().await;
 }
+
+#[tokio::test]
+async fn shutdown_ends_open_streams_with_unavailable() {
+    let server = GrpcServer::start(service()).await;
+    let mut c = client(&server.channel().await);
+    let (frames, rx) = tokio::sync::mpsc::channel(4);
+    let mut results = c
+        .stream_cut_poses(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .expect("stream")
+        .into_inner();
+    frames.send(stream_frame(1, 500, 0.0)).await.expect("sent");
+    let first = results.message().await.expect("result").expect("one");
+    assert_eq!(first.frame_id, 1);
+    // The client keeps its side open; shutting down must not wait for it.
+    let stopped = tokio::time::timeout(Duration::from_secs(10), server.shutdown());
+    let (stopped, next) = tokio::join!(stopped, results.message());
+    stopped.expect("the server stopped with a stream open");
+    assert_eq!(next.expect_err("the stream ends").code(), Code::Unavailable);
+    drop(frames);
+}

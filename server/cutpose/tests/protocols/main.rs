@@ -4,3 +4,4 @@
 mod common;
 mod grpc_api;
 mod kserve_http;
+mod tritonclient;
