@@ -9,11 +9,15 @@
 //! - [`http`] — the axum transport.
 //! - [`metrics`] — Prometheus series.
 //! - [`serve`] — wiring: load the repository, bind, serve, shut down.
+//! - [`models_cmd`] — `models list` / `models check`.
+//! - [`score`] — batch scoring of image folders.
 
 pub mod cli;
 pub mod error;
 pub mod http;
 pub mod input;
 pub mod metrics;
+pub mod models_cmd;
+pub mod score;
 pub mod serve;
 pub mod service;

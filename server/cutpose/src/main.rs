@@ -1,1 +1,36 @@
-fn main() {}
+//! The `cutpose` binary: parse the command line, set up logging, dispatch.
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use cutpose::cli::{Cli, Command, ModelsCommand};
+use cutpose::{models_cmd, serve};
+use cutpose_engine::EngineOptions;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_new(&cli.log)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let plain = EngineOptions { ort_lib: cli.ort_lib.clone(), ..EngineOptions::default() };
+    match cli.command {
+        Command::Serve(args) => {
+            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+            runtime.block_on(serve::run(args, cli.ort_lib))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Score(args) => cutpose::score::run(args, cli.ort_lib),
+        Command::Models { command: ModelsCommand::List { repo, json } } => models_cmd::list(&repo, &plain, json),
+        Command::Models { command: ModelsCommand::Check { repo } } => models_cmd::check(&repo, &plain),
+    }
+}

@@ -21,8 +21,10 @@ pub struct Metrics {
     pub in_flight: IntGauge,
     /// Requests waiting in each model's engine queue.
     pub queue_depth: IntGaugeVec,
-    /// Batch sizes of engine runs, per model.
-    pub batch_size: HistogramVec,
+    /// Engine runs per model (a counter, mirrored from the engine).
+    pub engine_runs: IntGaugeVec,
+    /// Batch rows the engine ran per model; `rows / runs` is the mean batch size.
+    pub engine_rows: IntGaugeVec,
 }
 
 impl Metrics {
@@ -44,16 +46,18 @@ impl Metrics {
             Opts::new("cutpose_engine_queue_depth", "Requests queued per model"),
             &["model"],
         )?;
-        let batch_size = HistogramVec::new(
-            HistogramOpts::new("cutpose_engine_batch_size", "Batch size of each engine run")
-                .buckets(vec![1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0]),
+        let engine_runs =
+            IntGaugeVec::new(Opts::new("cutpose_engine_runs_total", "ONNX Runtime runs per model"), &["model"])?;
+        let engine_rows = IntGaugeVec::new(
+            Opts::new("cutpose_engine_batch_rows_total", "Batch rows run per model (rows/runs = mean batch)"),
             &["model"],
         )?;
         registry.register(Box::new(requests.clone()))?;
         registry.register(Box::new(stage_seconds.clone()))?;
         registry.register(Box::new(in_flight.clone()))?;
         registry.register(Box::new(queue_depth.clone()))?;
-        registry.register(Box::new(batch_size.clone()))?;
+        registry.register(Box::new(engine_runs.clone()))?;
+        registry.register(Box::new(engine_rows.clone()))?;
         for route in routes {
             for status in STATUSES {
                 requests.with_label_values(&[*route, status]);
@@ -62,7 +66,7 @@ impl Metrics {
         for stage in ["decode", "preprocess", "postprocess", "fusion", "total"] {
             stage_seconds.with_label_values(&[stage]);
         }
-        Ok(Self { registry, requests, stage_seconds, in_flight, queue_depth, batch_size })
+        Ok(Self { registry, requests, stage_seconds, in_flight, queue_depth, engine_runs, engine_rows })
     }
 
     /// Registers the per-model series (inference stage, queue depth, batch size).
@@ -70,7 +74,8 @@ impl Metrics {
         for m in model_names {
             self.stage_seconds.with_label_values(&[&format!("infer:{m}")]);
             self.queue_depth.with_label_values(&[m]);
-            self.batch_size.with_label_values(&[m]);
+            self.engine_runs.with_label_values(&[m]);
+            self.engine_rows.with_label_values(&[m]);
         }
     }
 

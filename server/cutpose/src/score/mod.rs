@@ -1,0 +1,210 @@
+//! `cutpose score`: run a pipeline over a folder of images, resumably, with every core busy,
+//! and write per-frame JSON Lines, a per-target CSV, COCO predictions and (optionally)
+//! Ultralytics labels and metrics against ground truth.
+//!
+//! # Layout
+//! - [`source`] — which files, the depth pairing rule, the camera of each frame.
+//! - [`journal`] — the resumable JSON Lines journal and atomic writes.
+//! - [`outputs`] — CSV, labels, COCO predictions derived from the journal.
+//!
+//! Decoding runs on one thread per core feeding a bounded queue; the pipeline takes up to
+//! `--batch` decoded frames at a time so each model runs once per batch.
+
+pub mod journal;
+pub mod outputs;
+pub mod source;
+
+use std::collections::HashSet;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use anyhow::Context;
+use cutpose_core::frame::Frame;
+use cutpose_core::pipeline::Timings;
+use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato_batch};
+use cutpose_engine::OrtEngine;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::cli::ScoreArgs;
+use crate::input;
+use crate::service::Catalog;
+use journal::{FrameRecord, Journal};
+use source::FrameSource;
+
+/// A decoded frame, or why it could not be read.
+type Decoded = (FrameSource, Result<Frame, String>);
+
+fn read_frame(src: &FrameSource) -> Result<Frame, String> {
+    let rgb_bytes = std::fs::read(&src.rgb).map_err(|e| format!("{}: {e}", src.rgb.display()))?;
+    let rgb = input::decode_rgb(&rgb_bytes).map_err(|e| format!("{}: {e}", src.rgb.display()))?;
+    let camera = match &src.camera {
+        Some(p) => {
+            let bytes = std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?;
+            Some(input::parse_camera(&bytes).map_err(|e| format!("{}: {e}", p.display()))?)
+        }
+        None => None,
+    };
+    let depth = match (&src.depth, camera) {
+        (Some(p), Some(cam)) => {
+            let bytes = std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?;
+            Some(input::decode_depth(&bytes, None, cam.depth_scale).map_err(|e| format!("{}: {e}", p.display()))?)
+        }
+        _ => None,
+    };
+    input::frame(rgb, depth, camera).map_err(|e| e.to_string())
+}
+
+/// The tomato models of the repository (the only batch pipeline wired so far besides grape).
+fn tomato_models<'a>(catalog: &'a Catalog) -> anyhow::Result<TomatoModels<'a>> {
+    let (det, kp) =
+        catalog.pipelines.tomato.as_ref().context("the repository configures no [pipelines.tomato]")?;
+    let detector = catalog.specs.get(det).with_context(|| format!("no model '{det}'"))?;
+    let keypoints = match kp {
+        Some(k) => Some(catalog.specs.get(k).with_context(|| format!("no model '{k}'"))?),
+        None => None,
+    };
+    Ok(TomatoModels { detector, keypoints })
+}
+
+/// Runs `cutpose score`.
+pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    let started = Instant::now();
+    let frames = source::discover(&args.source, args.camera.as_deref())
+        .with_context(|| format!("reading source {}", args.source))?;
+    if frames.is_empty() {
+        anyhow::bail!("no images found in {}", args.source);
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let journal_path = args.out.join("frames.jsonl");
+    let (mut journal, done) = Journal::open(&journal_path)?;
+    let done_keys: HashSet<String> = done.iter().map(|r| r.frame.clone()).collect();
+    let todo: Vec<FrameSource> = frames.iter().filter(|f| !done_keys.contains(&f.key)).cloned().collect();
+
+    let opts = crate::serve::engine_options(&args.engine, ort_lib)?;
+    let engine = OrtEngine::open(&args.models, &opts)
+        .with_context(|| format!("loading model repository {}", args.models.display()))?;
+    engine.warm_up().context("warming up the models")?;
+    let catalog = crate::serve::catalog(&engine);
+    if args.pipeline != "tomato" {
+        anyhow::bail!("--pipeline must be 'tomato' (got '{}')", args.pipeline);
+    }
+    let models = tomato_models(&catalog)?;
+    let mut params = TomatoParams::for_models(&models);
+    if let Some(c) = args.conf {
+        params.nms.conf = c;
+    }
+
+    let bar = ProgressBar::with_draw_target(
+        Some(frames.len() as u64),
+        if std::io::stdout().is_terminal() { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() },
+    );
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} {per_sec} ETA {eta} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_position(done_keys.len() as u64);
+
+    let batch = args.batch.max(1);
+    let decoders = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let next = AtomicUsize::new(0);
+    let (tx, rx) = crossbeam_channel::bounded::<Decoded>(batch * 2);
+    let mut failed = 0usize;
+    let mut targets = 0usize;
+    let mut timings = Timings::default();
+    std::thread::scope(|scope| -> anyhow::Result<()> {
+        for _ in 0..decoders {
+            let tx = tx.clone();
+            let (todo, next) = (&todo, &next);
+            scope.spawn(move || {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(src) = todo.get(i) else { break };
+                    if tx.send((src.clone(), read_frame(src))).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut pending: Vec<Decoded> = Vec::with_capacity(batch);
+        let mut flush = |pending: &mut Vec<Decoded>| -> anyhow::Result<()> {
+            let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
+            let mut results = if ok.is_empty() {
+                Vec::new()
+            } else {
+                run_tomato_batch(&ok, &models, &params, &engine, &mut timings)
+                    .map_err(|e| anyhow::anyhow!("pipeline failed: {e}"))?
+            }
+            .into_iter();
+            for (src, frame) in pending.drain(..) {
+                let record = match frame {
+                    Ok(f) => {
+                        let t = results.next().unwrap_or_default();
+                        targets += t.len();
+                        FrameRecord {
+                            frame: src.key.clone(),
+                            rgb: src.rgb.display().to_string(),
+                            depth: src.depth.as_ref().map(|p| p.display().to_string()),
+                            width: f.width(),
+                            height: f.height(),
+                            targets: t,
+                            error: None,
+                        }
+                    }
+                    Err(e) => {
+                        failed += 1;
+                        bar.println(format!("skipped {}: {e}", src.key));
+                        FrameRecord {
+                            frame: src.key.clone(),
+                            rgb: src.rgb.display().to_string(),
+                            depth: src.depth.as_ref().map(|p| p.display().to_string()),
+                            width: 0,
+                            height: 0,
+                            targets: Vec::new(),
+                            error: Some(e),
+                        }
+                    }
+                };
+                journal.append(&record)?;
+                bar.inc(1);
+            }
+            Ok(())
+        };
+        for item in rx {
+            pending.push(item);
+            if pending.len() >= batch {
+                flush(&mut pending)?;
+            }
+        }
+        flush(&mut pending)
+    })?;
+    bar.finish_and_clear();
+
+    let (_, mut records) = Journal::open(&journal_path)?;
+    records.sort_by(|a, b| a.frame.cmp(&b.frame));
+    write_outputs(&records, &args.out, args.save_txt)?;
+    let scored = todo.len();
+    let elapsed = started.elapsed().as_secs_f64();
+    println!(
+        "scored {scored} new frames ({} already done, {failed} skipped), {targets} targets in {elapsed:.1}s \
+         ({:.1} images/s); results in {}",
+        done_keys.len(),
+        scored as f64 / elapsed.max(1e-9),
+        args.out.display()
+    );
+    engine.shutdown();
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Every derived output, replaced atomically.
+fn write_outputs(records: &[FrameRecord], out: &Path, save_txt: bool) -> anyhow::Result<()> {
+    outputs::write_csv(records, &out.join("targets.csv"))?;
+    outputs::write_coco_predictions(records, &out.join("predictions.json"))?;
+    if save_txt {
+        outputs::write_labels(records, &out.join("labels"))?;
+    }
+    Ok(())
+}

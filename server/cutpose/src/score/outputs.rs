@@ -1,0 +1,95 @@
+//! Outputs derived from the journal: the per-target CSV, Ultralytics `labels/*.txt`, and
+//! COCO-format `predictions.json`.
+
+use std::path::Path;
+
+use super::journal::{FrameRecord, write_atomic};
+
+/// One CSV row per target.
+pub fn write_csv(records: &[FrameRecord], path: &Path) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "frame", "target", "class", "score", "x1", "y1", "x2", "y2", "cut_x_m", "cut_y_m", "cut_z_m", "yaw_deg",
+        "pitch_deg", "method", "fruit_radius_px", "fruit_radius_mm", "reason",
+    ])?;
+    let num = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
+    for r in records {
+        for (i, t) in r.targets.iter().enumerate() {
+            let pose = t.cut_pose.as_ref();
+            let extra = |k: &str| t.extra.get(k).and_then(serde_json::Value::as_f64);
+            w.write_record([
+                r.frame.clone(),
+                i.to_string(),
+                t.class.clone(),
+                format!("{:.5}", t.score),
+                format!("{:.2}", t.bbox[0]),
+                format!("{:.2}", t.bbox[1]),
+                format!("{:.2}", t.bbox[2]),
+                format!("{:.2}", t.bbox[3]),
+                num(pose.map(|p| p.position[0])),
+                num(pose.map(|p| p.position[1])),
+                num(pose.map(|p| p.position[2])),
+                num(pose.map(|p| p.yaw_deg)),
+                num(pose.map(|p| p.pitch_deg)),
+                pose.map(|p| p.method.clone()).unwrap_or_default(),
+                num(extra("fruit_radius_px")),
+                num(extra("fruit_radius_mm")),
+                t.reason.clone().unwrap_or_default(),
+            ])?;
+        }
+    }
+    write_atomic(path, &w.into_inner()?)
+}
+
+/// Ultralytics-style `labels/<stem>.txt`: `cls xc yc w h conf`, normalised, one per target;
+/// frames in sub-folders keep their relative folders.
+pub fn write_labels(records: &[FrameRecord], dir: &Path) -> anyhow::Result<()> {
+    for r in records.iter().filter(|r| r.error.is_none() && r.width > 0 && r.height > 0) {
+        let (w, h) = (f64::from(r.width), f64::from(r.height));
+        let mut text = String::new();
+        for t in &r.targets {
+            let [x1, y1, x2, y2] = t.bbox;
+            text.push_str(&format!(
+                "{} {:.6} {:.6} {:.6} {:.6} {:.5}\n",
+                t.class_id,
+                (x1 + x2) / 2.0 / w,
+                (y1 + y2) / 2.0 / h,
+                (x2 - x1) / w,
+                (y2 - y1) / h,
+                t.score
+            ));
+        }
+        let rel = Path::new(&r.frame).with_extension("txt");
+        let path = dir.join(rel);
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        write_atomic(&path, text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// COCO results format: `[{image_id, file_name, category_id, bbox: [x, y, w, h], score,
+/// keypoints?}]`; `image_id` is the frame's index in key order, `category_id` the class id.
+pub fn write_coco_predictions(records: &[FrameRecord], path: &Path) -> anyhow::Result<()> {
+    let mut out = Vec::new();
+    for (image_id, r) in records.iter().enumerate() {
+        for t in &r.targets {
+            let [x1, y1, x2, y2] = t.bbox;
+            let mut det = serde_json::json!({
+                "image_id": image_id,
+                "file_name": r.frame,
+                "category_id": t.class_id,
+                "category": t.class,
+                "bbox": [x1, y1, x2 - x1, y2 - y1],
+                "score": t.score,
+            });
+            if !t.keypoints.is_empty() {
+                let kps: Vec<f64> = t.keypoints.iter().flat_map(|k| [k.uv[0], k.uv[1], k.score]).collect();
+                det["keypoints"] = serde_json::json!(kps);
+            }
+            out.push(det);
+        }
+    }
+    write_atomic(path, &serde_json::to_vec_pretty(&out)?)
+}
