@@ -1,0 +1,282 @@
+//! The model repository: a folder with `manifest.toml` and the graphs it names, opened
+//! with ONNX Runtime and checked against the declared formats.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use cutpose_core::formats::{ModelFormat, ModelRole, ModelSpec, TensorInfo};
+use ort::session::Session;
+use serde::Serialize;
+
+use crate::manifest::{self, Manifest, ManifestError, ModelEntry, PipelineEntry};
+use crate::options::{EngineOptions, Provider};
+use crate::ortlib::{self, OrtError, OrtInfo};
+use crate::resolve::{Resolved, resolve};
+use crate::session;
+
+/// The manifest's file name inside a repository folder.
+pub const MANIFEST_FILE: &str = "manifest.toml";
+
+/// Why a repository could not be opened.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RepoError {
+    /// ONNX Runtime is not there.
+    #[error(transparent)]
+    Ort(#[from] OrtError),
+    /// The manifest file cannot be read.
+    #[error("cannot read {path}: {reason}")]
+    ReadManifest {
+        /// The manifest's path.
+        path: PathBuf,
+        /// The OS error.
+        reason: String,
+    },
+    /// The manifest is invalid.
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    /// A model's graph cannot be opened, or does not match its entry.
+    #[error("model '{model}': {reason}")]
+    Model {
+        /// The model's name.
+        model: String,
+        /// What was expected and what was found.
+        reason: String,
+    },
+}
+
+/// What `cutpose models list` shows about a model.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelInfo {
+    /// Unique name.
+    pub name: String,
+    /// Role in pipelines.
+    pub role: ModelRole,
+    /// I/O layout.
+    pub format: ModelFormat,
+    /// The graph file as the manifest names it.
+    pub file: PathBuf,
+    /// The graph file as opened.
+    pub path: PathBuf,
+    /// The graph's inputs, in order.
+    pub inputs: Vec<TensorInfo>,
+    /// The graph's outputs, in order.
+    pub outputs: Vec<TensorInfo>,
+    /// Class names by index (empty when neither the manifest nor the graph names them).
+    pub classes: Vec<String>,
+    /// Classes the output layout implies, when it does.
+    pub num_classes: Option<usize>,
+    /// Keypoint names in output order.
+    pub keypoints: Vec<String>,
+    /// Input `[height, width]` in pixels.
+    pub input_size: [usize; 2],
+    /// Largest batch one run takes (the batching cap for a dynamic batch axis).
+    pub max_batch: usize,
+    /// Whether the batch axis is dynamic.
+    pub dynamic_batch: bool,
+    /// The Ultralytics `task` metadata, when present.
+    pub task: Option<String>,
+    /// The execution provider the session really runs on.
+    pub provider: Provider,
+    /// Why `provider` is not the one asked for, when it is not.
+    pub provider_note: Option<String>,
+}
+
+/// A model as the repository holds it.
+pub(crate) struct LoadedModel {
+    pub info: ModelInfo,
+    pub spec: ModelSpec,
+    /// Requests may be merged along axis 0.
+    pub batchable: bool,
+    /// The session opened for the checks, handed to the first worker.
+    pub session: Option<Session>,
+}
+
+/// One model's verdict from [`Repository::check`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelCheck {
+    /// The model's name (or `models[i]` for an entry without one).
+    pub name: String,
+    /// The model as loaded, or why it was refused.
+    pub result: Result<ModelInfo, String>,
+}
+
+/// Every verdict of [`Repository::check`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CheckReport {
+    /// The ONNX Runtime used.
+    pub ort: OrtInfo,
+    /// One line per model, in manifest order.
+    pub models: Vec<ModelCheck>,
+    /// One line per pipeline: its name and `Ok` or why it is invalid.
+    pub pipelines: Vec<(String, Result<(), String>)>,
+}
+
+impl CheckReport {
+    /// Whether every model and pipeline passed.
+    pub fn all_ok(&self) -> bool {
+        self.models.iter().all(|m| m.result.is_ok()) && self.pipelines.iter().all(|(_, r)| r.is_ok())
+    }
+}
+
+/// An opened model repository.
+pub struct Repository {
+    dir: PathBuf,
+    ort: OrtInfo,
+    options: EngineOptions,
+    pub(crate) models: Vec<LoadedModel>,
+    pipelines: BTreeMap<String, PipelineEntry>,
+}
+
+impl std::fmt::Debug for Repository {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Repository")
+            .field("dir", &self.dir)
+            .field("models", &self.models.iter().map(|m| &m.info.name).collect::<Vec<_>>())
+            .field("pipelines", &self.pipelines)
+            .finish_non_exhaustive()
+    }
+}
+
+fn read_manifest(dir: &Path) -> Result<String, RepoError> {
+    let path = dir.join(MANIFEST_FILE);
+    std::fs::read_to_string(&path).map_err(|e| RepoError::ReadManifest { path, reason: e.to_string() })
+}
+
+fn load_model(dir: &Path, entry: &ModelEntry, opts: &EngineOptions) -> Result<LoadedModel, String> {
+    let path = dir.join(&entry.file);
+    if !path.is_file() {
+        return Err(format!("graph file {} not found", path.display()));
+    }
+    let opened = session::open(&path, opts)
+        .map_err(|e| format!("ONNX Runtime cannot open {}: {e}", path.display()))?;
+    let (inputs, outputs) = session::io(&opened.session);
+    let props = session::metadata_props(&opened.session)
+        .map_err(|e| format!("cannot read the metadata of {}: {e}", path.display()))?;
+    let Resolved { spec, num_classes, dynamic_batch, batchable, task } =
+        resolve(entry, &inputs, &outputs, &props, opts.max_batch)?;
+    let info = ModelInfo {
+        name: entry.name.clone(),
+        role: entry.role,
+        format: entry.format,
+        file: entry.file.clone(),
+        path,
+        inputs,
+        outputs,
+        classes: spec.class_names.clone(),
+        num_classes,
+        keypoints: spec.keypoint_names.clone(),
+        input_size: [spec.input_h, spec.input_w],
+        max_batch: spec.max_batch,
+        dynamic_batch,
+        task,
+        provider: opened.provider,
+        provider_note: opened.provider_note,
+    };
+    Ok(LoadedModel { info, spec, batchable, session: Some(opened.session) })
+}
+
+impl Repository {
+    /// Opens the repository in `dir`: parses `manifest.toml`, loads ONNX Runtime if needed
+    /// (`opts.ort_lib` or the search in [`crate::ortlib`]), opens every graph and checks it
+    /// against its entry. The first problem is the error.
+    pub fn open(dir: &Path, opts: &EngineOptions) -> Result<Repository, RepoError> {
+        let manifest = Manifest::parse(&read_manifest(dir)?)?;
+        let ort = ortlib::ensure_loaded(opts.ort_lib.as_deref())?;
+        let mut models = Vec::with_capacity(manifest.models.len());
+        for entry in &manifest.models {
+            let model = load_model(dir, entry, opts)
+                .map_err(|reason| RepoError::Model { model: entry.name.clone(), reason })?;
+            tracing::info!(
+                model = %entry.name,
+                format = %entry.format,
+                provider = %model.info.provider,
+                "loaded model"
+            );
+            models.push(model);
+        }
+        Ok(Repository {
+            dir: dir.to_path_buf(),
+            ort,
+            options: opts.clone(),
+            models,
+            pipelines: manifest.pipelines,
+        })
+    }
+
+    /// Checks every model and pipeline of the repository in `dir` without stopping at the
+    /// first failure (for `cutpose models check`). `Err` only when there is nothing to
+    /// check: no readable manifest, not a manifest at all, or no ONNX Runtime.
+    pub fn check(dir: &Path, opts: &EngineOptions) -> Result<CheckReport, RepoError> {
+        let report = manifest::parse_report(&read_manifest(dir)?)?;
+        let ort = ortlib::ensure_loaded(opts.ort_lib.as_deref())?;
+        let models = report
+            .models
+            .iter()
+            .map(|(name, entry)| {
+                let result = match entry {
+                    Err(e) => Err(match e {
+                        ManifestError::Model { reason, .. } => format!("manifest: {reason}"),
+                        other => other.to_string(),
+                    }),
+                    Ok(entry) => load_model(dir, entry, opts).map(|m| m.info),
+                };
+                ModelCheck { name: name.clone(), result }
+            })
+            .collect();
+        let mut pipelines: Vec<(String, Result<(), String>)> =
+            report.pipelines.keys().map(|name| (name.clone(), Ok(()))).collect();
+        for e in report.pipeline_errors {
+            match e {
+                ManifestError::Pipeline { pipeline, reason } => pipelines.push((pipeline, Err(reason))),
+                other => pipelines.push((String::new(), Err(other.to_string()))),
+            }
+        }
+        pipelines.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(CheckReport { ort, models, pipelines })
+    }
+
+    /// The repository folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The ONNX Runtime in use.
+    pub fn ort(&self) -> &OrtInfo {
+        &self.ort
+    }
+
+    /// The options the sessions were opened with.
+    pub fn options(&self) -> &EngineOptions {
+        &self.options
+    }
+
+    /// Every model, in manifest order.
+    pub fn models(&self) -> Vec<&ModelInfo> {
+        self.models.iter().map(|m| &m.info).collect()
+    }
+
+    /// The model named `name`.
+    pub fn model(&self, name: &str) -> Option<&ModelInfo> {
+        self.models.iter().find(|m| m.info.name == name).map(|m| &m.info)
+    }
+
+    /// What pipelines read about the model named `name`.
+    pub fn spec(&self, name: &str) -> Option<&ModelSpec> {
+        self.models.iter().find(|m| m.spec.name == name).map(|m| &m.spec)
+    }
+
+    /// Every model's spec, in manifest order.
+    pub fn specs(&self) -> Vec<&ModelSpec> {
+        self.models.iter().map(|m| &m.spec).collect()
+    }
+
+    /// The pipelines the manifest configures, by name.
+    pub fn pipelines(&self) -> &BTreeMap<String, PipelineEntry> {
+        &self.pipelines
+    }
+
+    /// The pipeline named `name`.
+    pub fn pipeline(&self, name: &str) -> Option<&PipelineEntry> {
+        self.pipelines.get(name)
+    }
+}

@@ -1,0 +1,263 @@
+//! Session workers: one thread per session, fed by the model's bounded queue.
+//!
+//! ort 2.0's `Session::run` takes `&mut self`, so each worker owns its session outright (no
+//! shared Mutex). A worker takes one request, then — when the model's batch axis is dynamic
+//! — whatever else is queued with the same item shapes, up to `max_batch` rows, waiting at
+//! most `max_delay` for more; it runs the merged batch once and splits the results.
+
+use std::fmt::Debug;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError};
+use cutpose_core::engine::{EngineError, NamedTensors, Tensor};
+use ndarray::ArrayD;
+use ort::session::{Session, SessionInputValue};
+use ort::value::{DynValue, PrimitiveTensorElementType, TensorElementType, TensorRef};
+
+use crate::tensors::{concat, same_item_shapes, split};
+
+/// One queued call: validated inputs in declared order and where to send the answer.
+pub(crate) struct Request {
+    pub inputs: Vec<Tensor>,
+    /// Batch rows (axis 0).
+    pub rows: usize,
+    pub reply: Sender<Result<NamedTensors, EngineError>>,
+}
+
+/// What every worker of a model shares.
+pub(crate) struct WorkerConfig {
+    pub model: String,
+    pub input_names: Vec<String>,
+    pub output_names: Vec<String>,
+    /// Requests may be merged along axis 0.
+    pub batchable: bool,
+    pub max_batch: usize,
+    pub max_delay: Duration,
+}
+
+/// Per-model counters, updated by the workers and `OrtEngine::submit`.
+#[derive(Debug)]
+pub(crate) struct Counters {
+    pub requests: AtomicU64,
+    pub overloaded: AtomicU64,
+    pub runs: AtomicU64,
+    pub rows: AtomicU64,
+    pub merged_requests: AtomicU64,
+    pub failures: AtomicU64,
+    pub busy_ns: AtomicU64,
+    /// `runs_by_requests[i]`: runs that served `i + 1` requests (the last bucket: that many or more).
+    pub runs_by_requests: Vec<AtomicU64>,
+}
+
+impl Counters {
+    pub fn new(max_batch: usize) -> Self {
+        Self {
+            requests: AtomicU64::new(0),
+            overloaded: AtomicU64::new(0),
+            runs: AtomicU64::new(0),
+            rows: AtomicU64::new(0),
+            merged_requests: AtomicU64::new(0),
+            failures: AtomicU64::new(0),
+            busy_ns: AtomicU64::new(0),
+            runs_by_requests: (0..max_batch.max(1)).map(|_| AtomicU64::new(0)).collect(),
+        }
+    }
+
+    fn record_run(&self, requests: usize, rows: usize, took: Duration) {
+        self.runs.fetch_add(1, Ordering::Relaxed);
+        self.rows.fetch_add(rows as u64, Ordering::Relaxed);
+        if requests > 1 {
+            self.merged_requests.fetch_add(requests as u64, Ordering::Relaxed);
+        }
+        let bucket = requests.clamp(1, self.runs_by_requests.len()) - 1;
+        self.runs_by_requests[bucket].fetch_add(1, Ordering::Relaxed);
+        self.busy_ns.fetch_add(u64::try_from(took.as_nanos()).unwrap_or(u64::MAX), Ordering::Relaxed);
+    }
+}
+
+/// Starts a worker thread owning `session`.
+pub(crate) fn spawn(
+    index: usize,
+    session: Session,
+    config: Arc<WorkerConfig>,
+    queue: Receiver<Request>,
+    counters: Arc<Counters>,
+) -> std::io::Result<JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name(format!("ort-{}-{index}", config.model))
+        .spawn(move || Worker { session, config, queue, counters }.serve())
+}
+
+struct Worker {
+    session: Session,
+    config: Arc<WorkerConfig>,
+    queue: Receiver<Request>,
+    counters: Arc<Counters>,
+}
+
+impl Worker {
+    /// Serves until every sender is gone and the queue is drained.
+    fn serve(mut self) {
+        let mut carried: Option<Request> = None;
+        loop {
+            let first = match carried.take() {
+                Some(r) => r,
+                None => match self.queue.recv() {
+                    Ok(r) => r,
+                    Err(_) => break,
+                },
+            };
+            let (batch, next) = self.gather(first);
+            carried = next;
+            self.process(batch);
+        }
+        tracing::debug!(model = %self.config.model, "worker stopped");
+    }
+
+    /// The first request plus compatible queued ones; an incompatible one is handed back to
+    /// start the next batch.
+    fn gather(&self, first: Request) -> (Vec<Request>, Option<Request>) {
+        let cfg = &self.config;
+        let mut rows = first.rows;
+        let mut batch = vec![first];
+        if !cfg.batchable || cfg.max_batch <= 1 {
+            return (batch, None);
+        }
+        let deadline = Instant::now() + cfg.max_delay;
+        while rows < cfg.max_batch {
+            let next = match self.queue.try_recv() {
+                Ok(r) => r,
+                Err(TryRecvError::Disconnected) => break,
+                Err(TryRecvError::Empty) => {
+                    let now = Instant::now();
+                    if now >= deadline {
+                        break;
+                    }
+                    match self.queue.recv_timeout(deadline - now) {
+                        Ok(r) => r,
+                        Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => break,
+                    }
+                }
+            };
+            if rows + next.rows <= cfg.max_batch && same_item_shapes(&batch[0].inputs, &next.inputs) {
+                rows += next.rows;
+                batch.push(next);
+            } else {
+                return (batch, Some(next));
+            }
+        }
+        (batch, None)
+    }
+
+    fn process(&mut self, mut batch: Vec<Request>) {
+        if batch.len() == 1 {
+            if let Some(request) = batch.pop() {
+                let result = self.run_guarded(&request.inputs, 1, request.rows);
+                // The caller may have given up waiting; nothing to do then.
+                let _ = request.reply.send(result);
+            }
+            return;
+        }
+        let rows: Vec<usize> = batch.iter().map(|r| r.rows).collect();
+        let merged: Option<Vec<Tensor>> = (0..batch[0].inputs.len())
+            .map(|i| concat(&batch.iter().map(|r| &r.inputs[i]).collect::<Vec<_>>()))
+            .collect();
+        let parts = merged.and_then(|inputs| {
+            let total = rows.iter().sum();
+            match self.run_guarded(&inputs, batch.len(), total) {
+                Ok(outputs) => split(&outputs, &rows),
+                Err(e) => {
+                    tracing::warn!(model = %self.config.model, "merged run failed ({e}); running each request alone");
+                    None
+                }
+            }
+        });
+        match parts {
+            Some(parts) => {
+                for (request, outputs) in batch.into_iter().zip(parts) {
+                    let _ = request.reply.send(Ok(outputs));
+                }
+            }
+            None => {
+                for request in batch {
+                    let result = self.run_guarded(&request.inputs, 1, request.rows);
+                    let _ = request.reply.send(result);
+                }
+            }
+        }
+    }
+
+    /// One ORT run; a panic inside ort or ONNX Runtime becomes an error, the worker lives on.
+    fn run_guarded(
+        &mut self,
+        inputs: &[Tensor],
+        requests: usize,
+        rows: usize,
+    ) -> Result<NamedTensors, EngineError> {
+        let start = Instant::now();
+        let result = catch_unwind(AssertUnwindSafe(|| run_session(&mut self.session, &self.config, inputs)))
+            .unwrap_or_else(|_| Err("ONNX Runtime panicked".to_string()));
+        match result {
+            Ok(outputs) => {
+                self.counters.record_run(requests, rows, start.elapsed());
+                Ok(outputs)
+            }
+            Err(reason) => {
+                self.counters.failures.fetch_add(1, Ordering::Relaxed);
+                Err(EngineError::Runtime { model: self.config.model.clone(), reason })
+            }
+        }
+    }
+}
+
+fn input_value<T>(a: &ArrayD<T>) -> ort::Result<SessionInputValue<'_>>
+where
+    T: PrimitiveTensorElementType + Debug + Clone + 'static,
+{
+    if a.is_standard_layout() {
+        Ok(TensorRef::from_array_view(a.view())?.into())
+    } else {
+        Ok(ort::value::Tensor::from_array(a.as_standard_layout().into_owned())?.into())
+    }
+}
+
+fn output_tensor(name: &str, value: &DynValue) -> Result<Tensor, String> {
+    let err = |e: ort::Error| format!("output '{name}': {e}");
+    match value.dtype().tensor_type() {
+        Some(TensorElementType::Float32) => {
+            Ok(Tensor::F32(value.try_extract_array::<f32>().map_err(err)?.to_owned()))
+        }
+        Some(TensorElementType::Int64) => {
+            Ok(Tensor::I64(value.try_extract_array::<i64>().map_err(err)?.to_owned()))
+        }
+        Some(TensorElementType::Int32) => {
+            Ok(Tensor::I32(value.try_extract_array::<i32>().map_err(err)?.to_owned()))
+        }
+        other => Err(format!("output '{name}' has unsupported type {other:?}")),
+    }
+}
+
+fn run_session(session: &mut Session, cfg: &WorkerConfig, inputs: &[Tensor]) -> Result<NamedTensors, String> {
+    let mut values: Vec<(String, SessionInputValue<'_>)> = Vec::with_capacity(inputs.len());
+    for (name, t) in cfg.input_names.iter().zip(inputs) {
+        let v = match t {
+            Tensor::F32(a) => input_value(a),
+            Tensor::I64(a) => input_value(a),
+            Tensor::I32(a) => input_value(a),
+        }
+        .map_err(|e| format!("input '{name}': {e}"))?;
+        values.push((name.clone(), v));
+    }
+    let outputs = session.run(values).map_err(|e| e.to_string())?;
+    cfg.output_names
+        .iter()
+        .map(|name| {
+            let value = outputs.get(name).ok_or_else(|| format!("output '{name}' missing from the run"))?;
+            Ok((name.clone(), output_tensor(name, value)?))
+        })
+        .collect()
+}
