@@ -68,7 +68,8 @@ pub fn frame_from_direction(y: &Vector3<f64>) -> Result<Rotation3<f64>, PoseErro
 pub fn yaw_pitch_deg(direction: &Vector3<f64>) -> (f64, f64) {
     let yaw = (-direction.x).atan2(-direction.y);
     let pitch = (-direction.z).clamp(-1.0, 1.0).asin();
-    (yaw.to_degrees(), pitch.to_degrees())
+    // `+ 0.0` turns a negative zero into zero, so a level pedicel reads 0, not -0.
+    (yaw.to_degrees() + 0.0, pitch.to_degrees() + 0.0)
 }
 
 /// The unit direction with the given yaw and pitch (degrees): the inverse of [`yaw_pitch_deg`].

@@ -30,7 +30,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Score(args) => cutpose::score::run(args, cli.ort_lib),
-        Command::Models { command: ModelsCommand::List { repo, json } } => models_cmd::list(&repo, &plain, json),
+        Command::Models { command: ModelsCommand::List { repo, json } } => {
+            models_cmd::list(&repo, &plain, json)
+        }
         Command::Models { command: ModelsCommand::Check { repo } } => models_cmd::check(&repo, &plain),
     }
 }

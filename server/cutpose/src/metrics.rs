@@ -46,8 +46,10 @@ impl Metrics {
             Opts::new("cutpose_engine_queue_depth", "Requests queued per model"),
             &["model"],
         )?;
-        let engine_runs =
-            IntGaugeVec::new(Opts::new("cutpose_engine_runs_total", "ONNX Runtime runs per model"), &["model"])?;
+        let engine_runs = IntGaugeVec::new(
+            Opts::new("cutpose_engine_runs_total", "ONNX Runtime runs per model"),
+            &["model"],
+        )?;
         let engine_rows = IntGaugeVec::new(
             Opts::new("cutpose_engine_batch_rows_total", "Batch rows run per model (rows/runs = mean batch)"),
             &["model"],

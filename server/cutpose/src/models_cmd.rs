@@ -35,7 +35,8 @@ pub fn list(repo: &Path, opts: &EngineOptions, json: bool) -> anyhow::Result<Exi
         }
     }
     for (name, p) in repository.pipelines() {
-        let slots: Vec<String> = p.slots().iter().map(|(slot, model)| format!("{}={model}", slot.key())).collect();
+        let slots: Vec<String> =
+            p.slots().iter().map(|(slot, model)| format!("{}={model}", slot.key())).collect();
         println!("pipeline {name}: {}", slots.join(" "));
     }
     Ok(ExitCode::SUCCESS)

@@ -36,7 +36,8 @@ pub fn engine_options(args: &EngineArgs, ort_lib: Option<PathBuf>) -> anyhow::Re
 
 /// Opens the repository, warms every model and describes it for the service.
 pub fn load(dir: &Path, opts: &EngineOptions) -> anyhow::Result<(Arc<OrtEngine>, Catalog)> {
-    let engine = OrtEngine::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
+    let engine =
+        OrtEngine::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
     engine.warm_up().context("warming up the models")?;
     let catalog = catalog(&engine);
     Ok((Arc::new(engine), catalog))
@@ -106,7 +107,8 @@ pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<()
         let _ = rx.wait_for(|s| *s).await;
     };
 
-    let router = http::router(service.clone(), &HttpConfig { max_body_bytes: args.max_body_mib * 1024 * 1024 });
+    let router =
+        http::router(service.clone(), &HttpConfig { max_body_bytes: args.max_body_mib * 1024 * 1024 });
     let http_task = tokio::spawn(
         axum::serve(http_listener, router).with_graceful_shutdown(stopped(stop_rx.clone())).into_future(),
     );

@@ -50,7 +50,10 @@ fn read_frame(src: &FrameSource) -> Result<Frame, String> {
     let depth = match (&src.depth, camera) {
         (Some(p), Some(cam)) => {
             let bytes = std::fs::read(p).map_err(|e| format!("{}: {e}", p.display()))?;
-            Some(input::decode_depth(&bytes, None, cam.depth_scale).map_err(|e| format!("{}: {e}", p.display()))?)
+            Some(
+                input::decode_depth(&bytes, None, cam.depth_scale)
+                    .map_err(|e| format!("{}: {e}", p.display()))?,
+            )
         }
         _ => None,
     };
@@ -99,7 +102,11 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
 
     let bar = ProgressBar::with_draw_target(
         Some(frames.len() as u64),
-        if std::io::stdout().is_terminal() { ProgressDrawTarget::stderr() } else { ProgressDrawTarget::hidden() },
+        if std::io::stdout().is_terminal() {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        },
     );
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} {per_sec} ETA {eta} {msg}")

@@ -9,8 +9,23 @@ use super::journal::{FrameRecord, write_atomic};
 pub fn write_csv(records: &[FrameRecord], path: &Path) -> anyhow::Result<()> {
     let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record([
-        "frame", "target", "class", "score", "x1", "y1", "x2", "y2", "cut_x_m", "cut_y_m", "cut_z_m", "yaw_deg",
-        "pitch_deg", "method", "fruit_radius_px", "fruit_radius_mm", "reason",
+        "frame",
+        "target",
+        "class",
+        "score",
+        "x1",
+        "y1",
+        "x2",
+        "y2",
+        "cut_x_m",
+        "cut_y_m",
+        "cut_z_m",
+        "yaw_deg",
+        "pitch_deg",
+        "method",
+        "fruit_radius_px",
+        "fruit_radius_mm",
+        "reason",
     ])?;
     let num = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
     for r in records {

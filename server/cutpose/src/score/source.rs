@@ -28,7 +28,9 @@ pub struct FrameSource {
 }
 
 fn is_image(p: &Path) -> bool {
-    p.extension().and_then(|e| e.to_str()).is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
 }
 
 fn is_depth_path(p: &Path) -> bool {
@@ -104,9 +106,14 @@ pub fn discover(source: &str, default_camera: Option<&Path>) -> anyhow::Result<V
             .collect();
         (base.to_path_buf(), files)
     } else {
-        let files: Vec<PathBuf> = glob::glob(source)?.filter_map(Result::ok).filter(|p| is_image(p)).collect();
+        let files: Vec<PathBuf> =
+            glob::glob(source)?.filter_map(Result::ok).filter(|p| is_image(p)).collect();
         let root = Path::new(source.split(['*', '?', '[']).next().unwrap_or(""));
-        let root = if root.is_dir() { root.to_path_buf() } else { root.parent().unwrap_or(Path::new("")).to_path_buf() };
+        let root = if root.is_dir() {
+            root.to_path_buf()
+        } else {
+            root.parent().unwrap_or(Path::new("")).to_path_buf()
+        };
         (root, files)
     };
     let mut frames: Vec<FrameSource> = files

@@ -1,0 +1,136 @@
+//! Shared helpers: build and spawn the real `cutpose serve` on free ports, wait for
+//! readiness, send frames.
+
+#![allow(dead_code)]
+
+use std::io::Cursor;
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use image::{DynamicImage, ImageFormat};
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Builds the binary once per test process and returns its path.
+pub fn binary() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_string());
+        let status = Command::new(cargo)
+            .args(["build", "--bin", "cutpose"])
+            .current_dir(root())
+            .status()
+            .expect("cargo runs");
+        assert!(status.success(), "building cutpose failed");
+        let target = std::env::var("CARGO_TARGET_DIR").map_or_else(|_| root().join("target"), PathBuf::from);
+        target.join("debug").join("cutpose")
+    })
+    .clone()
+}
+
+/// A free loopback port (bound and released; good enough for tests on one machine).
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("free port")
+}
+
+/// A running `cutpose serve`, killed on drop.
+pub struct Server {
+    pub child: Child,
+    pub http: String,
+    pub grpc: String,
+}
+
+impl Server {
+    /// Starts the server on `models` with extra args and waits until `/health/ready` is 200.
+    pub fn start(models: &Path, extra: &[&str]) -> Server {
+        let (hp, gp) = (free_port(), free_port());
+        let child = Command::new(binary())
+            .arg("serve")
+            .args(["--models", models.to_str().expect("utf-8 path")])
+            .args(["--http", &format!("127.0.0.1:{hp}"), "--grpc", &format!("127.0.0.1:{gp}")])
+            .args(extra)
+            .current_dir(root())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawns");
+        let server =
+            Server { child, http: format!("http://127.0.0.1:{hp}"), grpc: format!("http://127.0.0.1:{gp}") };
+        let client = reqwest::blocking::Client::new();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Ok(r) = client.get(format!("{}/health/ready", server.http)).send()
+                && r.status().is_success()
+            {
+                return server;
+            }
+            assert!(Instant::now() < deadline, "server did not become ready");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// Sends SIGTERM.
+    pub fn terminate(&self) {
+        let status =
+            Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status().expect("kill runs");
+        assert!(status.success());
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// PNG bytes of an image.
+pub fn png(img: DynamicImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png).expect("encodes");
+    out
+}
+
+/// A multipart body and its content type.
+pub fn multipart(parts: &[(&str, &[u8])]) -> (String, Vec<u8>) {
+    let boundary = "cutposeE2eBoundary7";
+    let mut body = Vec::new();
+    for (name, bytes) in parts {
+        body.extend_from_slice(
+            format!(
+                "--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\n\r\n"
+            )
+            .as_bytes(),
+        );
+        body.extend_from_slice(bytes);
+        body.extend_from_slice(b"\r\n");
+    }
+    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+    (format!("multipart/form-data; boundary={boundary}"), body)
+}
+
+/// POSTs a frame to `/v1/cut-poses`; returns status and JSON body.
+pub fn post_frame(server: &Server, parts: &[(&str, &[u8])]) -> (u16, serde_json::Value) {
+    let (ct, body) = multipart(parts);
+    let resp = reqwest::blocking::Client::new()
+        .post(format!("{}/v1/cut-poses", server.http))
+        .header("content-type", ct)
+        .body(body)
+        .timeout(Duration::from_secs(60))
+        .send()
+        .expect("request");
+    let status = resp.status().as_u16();
+    (status, resp.json().unwrap_or(serde_json::Value::Null))
+}
+
+/// The planted truth of the demo models.
+pub fn truth() -> serde_json::Value {
+    let text = std::fs::read_to_string(root().join("models/planted/truth.json")).expect("truth.json");
+    serde_json::from_str(&text).expect("json")
+}
