@@ -81,8 +81,8 @@ fn known_answer_cut_pose_through_the_real_binary() {
     let want_dir: Vec<f64> = (0..3).map(|i| (a[i] - c[i]) / len).collect();
     let pose = &targets[0]["cut_pose"];
     let got = |k: &str, i: usize| pose[k][i].as_f64().expect("number");
-    for i in 0..3 {
-        assert!((got("position", i) - want_pos[i]).abs() < 1e-3, "position {i}: {pose}");
+    for (i, want) in want_pos.iter().enumerate() {
+        assert!((got("position", i) - want).abs() < 1e-3, "position {i}: {pose}");
     }
     let dot: f64 = (0..3).map(|i| got("direction", i) * want_dir[i]).sum();
     assert!(dot.clamp(-1.0, 1.0).acos().to_degrees() < 0.5, "direction off by more than 0.5°: {pose}");
@@ -101,7 +101,8 @@ fn bad_inputs_get_clear_errors_and_the_server_stays_healthy() {
     let zero = png(DynamicImage::ImageRgb8(RgbImage::new(1, 1)));
     let nan_camera = br#"{"fx": NaN, "fy": 600, "cx": 320, "cy": 240}"#;
     let oversize = vec![1u8; 2 * 1024 * 1024];
-    let cases: Vec<(&str, Vec<(&str, &[u8])>, u16)> = vec![
+    type Parts<'a> = Vec<(&'a str, &'a [u8])>;
+    let cases: Vec<(&str, Parts, u16)> = vec![
         ("truncated png", vec![("rgb", &rgb[..rgb.len() / 2]), ("depth", &depth), ("camera", CAMERA)], 400),
         ("8-bit depth", vec![("rgb", &rgb), ("depth", &depth8), ("camera", CAMERA)], 422),
         ("mismatched sizes", vec![("rgb", &rgb), ("depth", &small), ("camera", CAMERA)], 422),
