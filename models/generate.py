@@ -897,6 +897,13 @@ file = "yolov8n-like.onnx"
 classes = ["tomato"]
 
 [[models]]
+name = "yolov8n-like-4"
+role = "detector"
+format = "yolov8"
+file = "yolov8n-like-4.onnx"
+classes = ["tomato"]
+
+[[models]]
 name = "simcc-like"
 role = "keypoints"
 format = "simcc"
@@ -909,8 +916,39 @@ keypoints = "simcc-like"
 """
 
 
+# Four well-separated tomatoes for the request benchmark: input pixels of a 640x480 frame
+# letterboxed into 640x640 (r = 1, 80 px of padding on top), (stride, gx, gy) anchor cells.
+BENCH_FOUR_BOXES = [(f"T{i}", 16, (cx // 16), 20, (float(cx), 320.0, 80.0, 160.0), 0.9, 0)
+                    for i, cx in enumerate((120, 264, 408, 552))]
+
+
+def build_bench_four(name: str, seed: int) -> onnx.ModelProto:
+    """The YOLOv8n-like detector with its output overlaid by four planted boxes: the whole
+    network still runs (its output is scaled by 1e-6, not dropped, so no optimiser can
+    remove it), but exactly four boxes pass conf 0.25, so the request benchmark has four
+    targets whatever the image."""
+    m = build_yolov8_family(name, seed, "detect", h=640, w=640, widths=(16, 32, 64, 128, 256),
+                            head=64, depth=2, extra=BENCH_DET_EXTRA, neck=True, cls_bias=BENCH_DET_CLS_BIAS,
+                            description="Ultralytics YOLOv8n-like detect model, four planted boxes "
+                                        "(cutpose bench)")
+    for node in m.graph.node:
+        for i, o in enumerate(node.output):
+            if o == "output0":
+                node.output[i] = "raw_output0"
+    planted = planted_rows(640, 640, 1, BENCH_FOUR_BOXES)
+    scale = onnx.helper.make_tensor("raw_scale", onnx.TensorProto.FLOAT, [], [1e-6])
+    plant = onnx.numpy_helper.from_array(planted, "planted_rows")
+    m.graph.initializer.extend([scale, plant])
+    m.graph.node.extend([
+        onnx.helper.make_node("Mul", ["raw_output0", "raw_scale"], ["scaled_output0"]),
+        onnx.helper.make_node("Add", ["scaled_output0", "planted_rows"], ["output0"]),
+    ])
+    return m
+
+
 def bench_models():
     return [
+        ("yolov8n-like-4.onnx", lambda: build_bench_four("yolov8n-like-4", 301)),
         ("yolov8n-like.onnx", lambda: build_yolov8_family(
             "yolov8n-like", 301, "detect", h=640, w=640, widths=(16, 32, 64, 128, 256),
             head=64, depth=2, extra=BENCH_DET_EXTRA, neck=True, cls_bias=BENCH_DET_CLS_BIAS,

@@ -91,34 +91,85 @@ impl Norm {
     }
 }
 
-/// Bilinear sample of channel-interleaved RGB at `(x, y)` with OpenCV's border rule
-/// (coordinates clamped into the image: `BORDER_REPLICATE` as `resize` uses).
-#[inline]
-fn sample_clamped(img: &RgbImage, x: f32, y: f32) -> [f32; 3] {
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let raw = img.as_raw();
-    let x = x.clamp(0.0, (w - 1) as f32);
-    let y = y.clamp(0.0, (h - 1) as f32);
-    let (x0, y0) = (x as usize, y as usize);
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let mut out = [0.0; 3];
-    for (c, o) in out.iter_mut().enumerate() {
-        let p00 = f32::from(raw[(y0 * w + x0) * 3 + c]);
-        let p01 = f32::from(raw[(y0 * w + x1) * 3 + c]);
-        let p10 = f32::from(raw[(y1 * w + x0) * 3 + c]);
-        let p11 = f32::from(raw[(y1 * w + x1) * 3 + c]);
-        let top = p00 + (p01 - p00) * fx;
-        let bottom = p10 + (p11 - p10) * fx;
-        *o = top + (bottom - top) * fy;
+/// One output coordinate's two source taps along an axis: indices and weights. A tap
+/// outside the image has weight 0 (OpenCV's constant-0 border); `inside = false` marks an
+/// output coordinate in the letterbox padding.
+#[derive(Debug, Clone, Copy)]
+struct Tap {
+    i0: usize,
+    i1: usize,
+    w0: f32,
+    w1: f32,
+    inside: bool,
+}
+
+impl Tap {
+    const PAD: Tap = Tap { i0: 0, i1: 0, w0: 0.0, w1: 0.0, inside: false };
+
+    /// Replicated border (OpenCV `resize`): the coordinate is clamped into the image.
+    fn replicate(src: f32, n: usize) -> Self {
+        let x = src.clamp(0.0, (n - 1) as f32);
+        let i0 = x as usize;
+        let i1 = (i0 + 1).min(n - 1);
+        let f = x - i0 as f32;
+        Tap { i0, i1, w0: 1.0 - f, w1: f, inside: true }
     }
-    out
+
+    /// Constant 0 border (OpenCV `warpAffine`): taps outside contribute nothing.
+    fn constant(src: f32, n: usize) -> Self {
+        let f0 = src.floor();
+        let f = src - f0;
+        let (a, b) = (f0 as i64, f0 as i64 + 1);
+        let valid = |i: i64| i >= 0 && (i as usize) < n;
+        let clamp = |i: i64| i.clamp(0, n as i64 - 1) as usize;
+        Tap {
+            i0: clamp(a),
+            i1: clamp(b),
+            w0: if valid(a) { 1.0 - f } else { 0.0 },
+            w1: if valid(b) { f } else { 0.0 },
+            inside: true,
+        }
+    }
+}
+
+/// Separable bilinear resampling of `img` into the CHW tensor `out`, normalised: every
+/// output pixel `(x, y)` reads the taps `xs[x]`, `ys[y]`; padding pixels get `pad_value`.
+/// Precomputing the taps per row and column keeps the inner loop to four loads and a few
+/// multiply-adds per channel.
+fn resample(img: &RgbImage, xs: &[Tap], ys: &[Tap], pad_value: f32, norm: &Norm, out: &mut [f32]) {
+    let (in_w, in_h) = (xs.len(), ys.len());
+    let plane = in_w * in_h;
+    debug_assert_eq!(out.len(), 3 * plane);
+    let raw = img.as_raw();
+    let stride = img.width() as usize * 3;
+    let padded: [f32; 3] = std::array::from_fn(|c| pad_value * norm.mul[c] + norm.add[c]);
+    for (y, ty) in ys.iter().enumerate() {
+        let (r0, r1) = (ty.i0 * stride, ty.i1 * stride);
+        for (x, tx) in xs.iter().enumerate() {
+            let i = y * in_w + x;
+            if !(tx.inside && ty.inside) {
+                for c in 0..3 {
+                    out[c * plane + i] = padded[c];
+                }
+                continue;
+            }
+            let (c0, c1) = (tx.i0 * 3, tx.i1 * 3);
+            for c in 0..3 {
+                let sc = norm.src_channel[c];
+                let top = f32::from(raw[r0 + c0 + sc]) * tx.w0 + f32::from(raw[r0 + c1 + sc]) * tx.w1;
+                let bottom = f32::from(raw[r1 + c0 + sc]) * tx.w0 + f32::from(raw[r1 + c1 + sc]) * tx.w1;
+                let v = top * ty.w0 + bottom * ty.w1;
+                out[c * plane + i] = v * norm.mul[c] + norm.add[c];
+            }
+        }
+    }
 }
 
 /// Writes `img` placed by `placement` into `out` (CHW, `3·in_h·in_w` floats), padding with
 /// `pad_value` (0–255 units, before normalisation) and normalising by `prep`.
 ///
-/// Resizing follows OpenCV `INTER_LINEAR`: source = `(dst + 0.5)/ratio − 0.5`.
+/// Resizing follows OpenCV `INTER_LINEAR`: source = `(dst + 0.5)·(src_size/dst_size) − 0.5`,
+/// clamped into the image.
 pub fn place_into(
     img: &RgbImage,
     placement: &Placement,
@@ -128,33 +179,26 @@ pub fn place_into(
     prep: Preprocessing,
     out: &mut [f32],
 ) {
-    debug_assert_eq!(out.len(), 3 * in_w * in_h);
-    let norm = Norm::new(prep);
-    let plane = in_w * in_h;
+    let (w, h) = (img.width() as usize, img.height() as usize);
     let (x0, y0) = (placement.pad_x as usize, placement.pad_y as usize);
     let (rw, rh) = placement.resized;
     // Exact source scale as OpenCV computes it (src/dst sizes), not 1/ratio.
-    let sx = img.width() as f32 / rw.max(1) as f32;
-    let sy = img.height() as f32 / rh.max(1) as f32;
-    let padded: [f32; 3] = std::array::from_fn(|c| pad_value * norm.mul[c] + norm.add[c]);
-    for y in 0..in_h {
-        let inside_y = y >= y0 && y < y0 + rh;
-        let src_y = ((y as f32 - y0 as f32) + 0.5) * sy - 0.5;
-        for x in 0..in_w {
-            let i = y * in_w + x;
-            if inside_y && x >= x0 && x < x0 + rw {
-                let src_x = ((x as f32 - x0 as f32) + 0.5) * sx - 0.5;
-                let px = sample_clamped(img, src_x, src_y);
-                for c in 0..3 {
-                    out[c * plane + i] = px[norm.src_channel[c]] * norm.mul[c] + norm.add[c];
+    let sx = w as f32 / rw.max(1) as f32;
+    let sy = h as f32 / rh.max(1) as f32;
+    let axis = |n_out: usize, start: usize, len: usize, scale: f32, n_src: usize| -> Vec<Tap> {
+        (0..n_out)
+            .map(|d| {
+                if d >= start && d < start + len {
+                    Tap::replicate((d - start) as f32 * scale + 0.5 * scale - 0.5, n_src)
+                } else {
+                    Tap::PAD
                 }
-            } else {
-                for c in 0..3 {
-                    out[c * plane + i] = padded[c];
-                }
-            }
-        }
-    }
+            })
+            .collect()
+    };
+    let xs = axis(in_w, x0, rw, sx, w);
+    let ys = axis(in_h, y0, rh, sy, h);
+    resample(img, &xs, &ys, pad_value, &Norm::new(prep), out);
 }
 
 /// The RTMPose top-down crop of a box: centre, and the 1.25-padded scale with its aspect
@@ -192,56 +236,16 @@ impl Crop {
     /// Writes the affine-warped crop into `out` (CHW, `3·in_h·in_w`), normalised by `prep`;
     /// outside the image the crop is black (OpenCV `warpAffine` with a constant 0 border).
     pub fn warp_into(&self, img: &RgbImage, in_w: usize, in_h: usize, prep: Preprocessing, out: &mut [f32]) {
-        debug_assert_eq!(out.len(), 3 * in_w * in_h);
-        let norm = Norm::new(prep);
-        let plane = in_w * in_h;
-        let (w, h) = (img.width() as f32, img.height() as f32);
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        // No rotation: the affine map is separable, dst (x, y) → src (x·sx + ox, y·sy + oy).
         let sx = (self.scale.0 / in_w as f64) as f32;
         let sy = (self.scale.1 / in_h as f64) as f32;
         let ox = (self.center.0 - self.scale.0 / 2.0) as f32;
         let oy = (self.center.1 - self.scale.1 / 2.0) as f32;
-        let black: [f32; 3] = std::array::from_fn(|c| norm.add[c]);
-        for y in 0..in_h {
-            let src_y = y as f32 * sy + oy;
-            for x in 0..in_w {
-                let i = y * in_w + x;
-                let src_x = x as f32 * sx + ox;
-                // Pixels whose 2×2 neighbourhood lies wholly outside read the border value.
-                if src_x <= -1.0 || src_y <= -1.0 || src_x >= w || src_y >= h {
-                    for c in 0..3 {
-                        out[c * plane + i] = black[c];
-                    }
-                    continue;
-                }
-                let px = sample_constant_border(img, src_x, src_y);
-                for c in 0..3 {
-                    out[c * plane + i] = px[norm.src_channel[c]] * norm.mul[c] + norm.add[c];
-                }
-            }
-        }
+        let xs: Vec<Tap> = (0..in_w).map(|x| Tap::constant(x as f32 * sx + ox, w)).collect();
+        let ys: Vec<Tap> = (0..in_h).map(|y| Tap::constant(y as f32 * sy + oy, h)).collect();
+        resample(img, &xs, &ys, 0.0, &Norm::new(prep), out);
     }
-}
-
-/// Bilinear sample with a constant 0 border (OpenCV `BORDER_CONSTANT`), as `warpAffine` uses.
-#[inline]
-fn sample_constant_border(img: &RgbImage, x: f32, y: f32) -> [f32; 3] {
-    let (w, h) = (img.width() as i64, img.height() as i64);
-    let raw = img.as_raw();
-    let (xf, yf) = (x.floor(), y.floor());
-    let (x0, y0) = (xf as i64, yf as i64);
-    let (fx, fy) = (x - xf, y - yf);
-    let at = |xi: i64, yi: i64, c: usize| -> f32 {
-        if xi < 0 || yi < 0 || xi >= w || yi >= h {
-            0.0
-        } else {
-            f32::from(raw[((yi * w + xi) * 3) as usize + c])
-        }
-    };
-    std::array::from_fn(|c| {
-        let top = at(x0, y0, c) + (at(x0 + 1, y0, c) - at(x0, y0, c)) * fx;
-        let bottom = at(x0, y0 + 1, c) + (at(x0 + 1, y0 + 1, c) - at(x0, y0 + 1, c)) * fx;
-        top + (bottom - top) * fy
-    })
 }
 
 #[cfg(test)]

@@ -163,7 +163,12 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
                     }
                     Err(e) => {
                         failed += 1;
-                        bar.println(format!("skipped {}: {e}", src.key));
+                        let line = format!("skipped {}: {e}", src.key);
+                        if bar.is_hidden() {
+                            eprintln!("{line}");
+                        } else {
+                            bar.println(line);
+                        }
                         FrameRecord {
                             frame: src.key.clone(),
                             rgb: src.rgb.display().to_string(),
