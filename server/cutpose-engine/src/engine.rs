@@ -211,7 +211,7 @@ impl OrtEngine {
         let (reply, answer) = crossbeam_channel::bounded(1);
         let guard = handle.sender.read().unwrap_or_else(|e| e.into_inner());
         let sender = guard.as_ref().ok_or(EngineError::ShuttingDown)?;
-        match sender.try_send(Request { inputs, rows, reply }) {
+        match sender.try_send(Request { inputs, rows, reply, queued_at: Instant::now() }) {
             Ok(()) => {
                 handle.counters.requests.fetch_add(1, Ordering::Relaxed);
                 Ok(Pending { model: handle.name.clone(), reply: answer })

@@ -26,6 +26,8 @@
 //! - `worker` — one thread per session, bounded queue, dynamic batching.
 //! - [`engine`] — [`OrtEngine`]: the `Engine` implementation, warm-up, stats, shutdown.
 
+#![deny(missing_docs)]
+
 pub mod engine;
 pub mod manifest;
 pub mod metadata;

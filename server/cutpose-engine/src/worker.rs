@@ -26,6 +26,8 @@ pub(crate) struct Request {
     /// Batch rows (axis 0).
     pub rows: usize,
     pub reply: Sender<Result<NamedTensors, EngineError>>,
+    /// When it was queued: `max_delay` counts from here, as Triton's queue delay does.
+    pub queued_at: Instant,
 }
 
 /// What every worker of a model shares.
@@ -127,7 +129,7 @@ impl Worker {
         if !cfg.batchable || cfg.max_batch <= 1 {
             return (batch, None);
         }
-        let deadline = Instant::now() + cfg.max_delay;
+        let deadline = batch[0].queued_at + cfg.max_delay;
         while rows < cfg.max_batch {
             let next = match self.queue.try_recv() {
                 Ok(r) => r,
