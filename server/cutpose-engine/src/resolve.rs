@@ -176,7 +176,12 @@ pub(crate) fn resolve(
     }
 
     // Keypoints: count from the outputs (SimCC K) or kpt_shape, names from the manifest.
-    let num_k = facts.num_keypoints;
+    // A pose graph with a dynamic channel axis does not reveal K: take kpt_shape / the manifest.
+    let num_k = facts.num_keypoints.or(if format == ModelFormat::Yolov8Pose {
+        metadata_k.or(manifest_k)
+    } else {
+        None
+    });
     if let (Some(m), Some(k)) = (manifest_k, num_k)
         && m != k
     {
