@@ -234,29 +234,42 @@ fn runs_return_the_declared_outputs() {
 
 #[test]
 fn dynamic_batching_equals_individual_runs() {
-    let opts = EngineOptions { max_batch: 4, max_delay: Duration::from_millis(500), ..Default::default() };
+    // A long delay that is never waited out: 1 + 1 + 2 rows fill max_batch 4 at once.
+    let opts = EngineOptions { max_batch: 4, max_delay: Duration::from_secs(10), ..Default::default() };
     let (_tmp, engine) = engine_with(&[("kpt", "keypoints", "simcc", "tiny/pedicel-simcc.onnx")], opts);
     let requests: Vec<NamedTensors> =
-        (0..4).map(|i| image(&engine, "kpt", if i == 2 { 2 } else { 1 }, i)).collect();
-    // Alone: one at a time, nothing else queued (a batch of one waits out max_delay, so use
-    // a second engine without waiting for the reference).
+        [1, 1, 2].iter().zip(0..).map(|(&b, seed)| image(&engine, "kpt", b, seed)).collect();
     let (_tmp2, reference) = engine_with(
         &[("kpt", "keypoints", "simcc", "tiny/pedicel-simcc.onnx")],
         EngineOptions { max_batch: 1, ..Default::default() },
     );
     let alone: Vec<NamedTensors> =
         requests.iter().map(|r| reference.run("kpt", r.clone()).expect("runs alone")).collect();
-    // Together: 1 + 1 + 2 rows fill max_batch 4 and go as one run; the last waits.
     let pending: Vec<_> = requests.iter().map(|r| engine.submit("kpt", r.clone()).expect("queued")).collect();
     let together: Vec<NamedTensors> = pending.into_iter().map(|p| p.wait().expect("runs merged")).collect();
     for (a, t) in alone.iter().zip(&together) {
         assert_close(a, t);
     }
     let stats = &engine.stats().models[0];
-    assert_eq!(stats.requests, 4);
-    assert!(stats.merged_requests >= 3, "{stats:?}");
-    assert!(stats.runs <= 2, "{stats:?}");
-    assert_eq!(stats.rows, 5);
+    assert_eq!((stats.requests, stats.runs, stats.rows, stats.merged_requests), (3, 1, 4, 3), "{stats:?}");
+    assert_eq!(stats.runs_by_requests, [0, 0, 1, 0]);
+    assert_eq!(reference.stats().models[0].runs, 3);
+}
+
+#[test]
+fn a_request_that_does_not_fit_starts_the_next_batch() {
+    let opts = EngineOptions { max_batch: 4, max_delay: Duration::from_millis(300), ..Default::default() };
+    let (_tmp, engine) = engine_with(&[("kpt", "keypoints", "simcc", "tiny/pedicel-simcc.onnx")], opts);
+    let requests: Vec<NamedTensors> =
+        [3, 2].iter().zip(10..).map(|(&b, seed)| image(&engine, "kpt", b, seed)).collect();
+    let pending: Vec<_> = requests.iter().map(|r| engine.submit("kpt", r.clone()).expect("queued")).collect();
+    let outputs: Vec<NamedTensors> = pending.into_iter().map(|p| p.wait().expect("runs")).collect();
+    for (r, out) in requests.iter().zip(&outputs) {
+        assert_eq!(out[0].1.shape()[0], r[0].1.shape()[0]);
+        assert_close(out, &engine.run("kpt", r.clone()).expect("runs alone"));
+    }
+    let stats = &engine.stats().models[0];
+    assert_eq!(stats.merged_requests, 0, "{stats:?}");
 }
 
 #[test]
