@@ -19,5 +19,6 @@ pub mod boxes;
 pub mod camera;
 pub mod depth;
 pub mod engine;
+pub mod eval;
 pub mod formats;
 pub mod pyliteral;
