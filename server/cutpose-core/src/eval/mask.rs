@@ -243,13 +243,19 @@ impl Rle {
     }
 
     /// Rasterises a COCO polygon list (one object in several parts) as the union of its
-    /// parts, as pycocotools' `annToRLE` does. pycocotools reads a list whose first part
-    /// has exactly 4 numbers as boxes `[x, y, w, h]`; so do we, per part.
+    /// parts, as pycocotools' `annToRLE` does. pycocotools reads a list whose *first*
+    /// part has exactly 4 numbers as a list of boxes `[x, y, w, h]`; so do we (and refuse
+    /// such a list if another part is not a box). Otherwise every part is a polygon, a
+    /// 4-number one included (a 2-vertex polygon: a line, usually empty).
     pub fn from_polygons(parts: &[Vec<f64>], height: u32, width: u32) -> Result<Self, EvalError> {
+        let boxes = parts.first().is_some_and(|p| p.len() == 4);
         let mut merged: Option<Rle> = None;
         for part in parts {
-            let rle = if part.len() == 4 {
-                Self::from_box(&BoxXywh { x: part[0], y: part[1], w: part[2], h: part[3] }, height, width)?
+            let rle = if boxes {
+                let &[x, y, w, h] = part.as_slice() else {
+                    return Err(EvalError::Mask("a box list holds a part that is not [x, y, w, h]".into()));
+                };
+                Self::from_box(&BoxXywh { x, y, w, h }, height, width)?
             } else {
                 Self::from_polygon(part, height, width)?
             };
