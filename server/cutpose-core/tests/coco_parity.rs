@@ -1,8 +1,9 @@
 //! cutpose's COCO evaluation against pycocotools' own numbers.
 //!
-//! `tests/fixtures/coco/expected.json` is written by `pycocotools_reference.py` (COCOeval
-//! on `gt.json` + `dets.json`, bbox and segm, and pycocotools' raster of every polygon in
-//! `raster_cases.json`); the project's test script re-runs it with `--check`.
+//! `tests/fixtures/coco/expected.json` is written by `pycocotools_reference.py`: COCOeval
+//! (bbox and segm) on `gt.json` + `dets.json` and on `gt_grid.json` + `dets_grid.json`,
+//! and pycocotools' raster of every polygon in `raster_cases.json`. The project's test
+//! script re-runs it with `--check`.
 #![allow(clippy::unwrap_used)]
 
 use std::path::PathBuf;
@@ -27,9 +28,14 @@ fn expected() -> Value {
     serde_json::from_str(&fixture("expected.json")).unwrap()
 }
 
-fn ours(iou_type: IouType) -> CocoSummary {
-    let dataset = parse_coco_dataset(&fixture("gt.json")).unwrap();
-    let results = parse_coco_results(&fixture("dets.json")).unwrap();
+/// The fixture datasets: name in expected.json, ground truth, results.
+const MAIN: (&str, &str, &str) = ("main", "gt.json", "dets.json");
+/// Integer boxes: IoU ties, IoU exactly on a threshold, duplicates, empty boxes, crowds.
+const GRID: (&str, &str, &str) = ("grid", "gt_grid.json", "dets_grid.json");
+
+fn ours((_, gt, dets): (&str, &str, &str), iou_type: IouType) -> CocoSummary {
+    let dataset = parse_coco_dataset(&fixture(gt)).unwrap();
+    let results = parse_coco_results(&fixture(dets)).unwrap();
     let class_ids = dataset.category_ids();
     let images = pair_results(dataset.images, results).unwrap();
     evaluate_coco(&images, &class_ids, iou_type, &CocoParams::default()).unwrap().summary()
@@ -44,9 +50,10 @@ fn assert_close(what: &str, ours: f64, reference: &Value) {
     );
 }
 
-fn check(iou_type: IouType, key: &str) {
-    let s = ours(iou_type);
-    let e = &expected()[key];
+fn check(set: (&str, &str, &str), iou_type: IouType, key: &str) -> CocoSummary {
+    let s = ours(set, iou_type);
+    let e = &expected()["datasets"][set.0][key];
+    let key = format!("{} {key}", set.0);
     assert_close(&format!("{key} mAP50-95 (stats[0])"), s.map50_95, &e["map50_95"]);
     assert_close(&format!("{key} mAP50 (stats[1])"), s.map50, &e["map50"]);
     assert_close(&format!("{key} mAP75 (stats[2])"), s.map75, &e["map75"]);
@@ -61,18 +68,22 @@ fn check(iou_type: IouType, key: &str) {
         assert_close(&format!("{what} AP75"), c.ap75, &r["ap75"]);
         assert_close(&format!("{what} AR@100"), c.ar, &r["ar100"]);
     }
-    // The fixture is meant to be non-trivial: some AP neither 0 nor 1.
-    assert!(s.map50_95 > 0.05 && s.map50_95 < 0.95, "{key}: {}", s.map50_95);
+    s
 }
 
 #[test]
 fn bbox_ap_matches_pycocotools() {
-    check(IouType::Bbox, "bbox");
+    let s = check(MAIN, IouType::Bbox, "bbox");
+    // The fixture is meant to be non-trivial: AP neither 0 nor 1.
+    assert!(s.map50_95 > 0.1 && s.map50_95 < 0.9, "{}", s.map50_95);
+    check(GRID, IouType::Bbox, "bbox");
 }
 
 #[test]
 fn segm_ap_matches_pycocotools() {
-    check(IouType::Segm, "segm");
+    let s = check(MAIN, IouType::Segm, "segm");
+    assert!(s.map50_95 > 0.1 && s.map50_95 < 0.9, "{}", s.map50_95);
+    check(GRID, IouType::Segm, "segm");
 }
 
 /// Run lengths with empty inner runs merged, so two encodings of one mask compare equal.
@@ -147,7 +158,7 @@ fn report_carries_the_same_numbers() {
     let results = parse_coco_results(&fixture("dets.json")).unwrap();
     let images = pair_results(dataset.images, results).unwrap();
     let report = evaluate(&images, &classes, &[], &EvalConfig::default()).unwrap();
-    let e = expected();
+    let e = &expected()["datasets"]["main"];
     assert_close("report mAP50-95", report.rows[0].map50_95, &e["bbox"]["map50_95"]);
     assert_close("report mAP50", report.rows[0].map50, &e["bbox"]["map50"]);
     assert_close("report mask mAP50-95", report.segm.as_ref().unwrap().map50_95, &e["segm"]["map50_95"]);

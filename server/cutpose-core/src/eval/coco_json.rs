@@ -410,6 +410,19 @@ mod tests {
     }
 
     #[test]
+    fn floats_are_read_exactly() {
+        // serde_json's default float parser may be one ulp off; pycocotools (Python's
+        // json) is exact, and one ulp can flip an IoU across a threshold.
+        let json = r#"[{"image_id": 1, "category_id": 1, "bbox": [1.0999999999999999, 14.774999999999999, 0.1, 2e-3],
+                        "score": 0.30000000000000004}]"#;
+        let r = parse_coco_results(json).unwrap();
+        let b = r[0].prediction.bbox;
+        assert_eq!(b.x, "1.0999999999999999".parse::<f64>().unwrap());
+        assert_eq!(b.y, "14.774999999999999".parse::<f64>().unwrap());
+        assert_eq!(r[0].prediction.score, 0.1 + 0.2);
+    }
+
+    #[test]
     fn bad_dataset_is_refused() {
         assert!(parse_coco_dataset("{").is_err());
         assert!(
