@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::EvalError;
 use super::mask::Rle;
-use super::types::{ImageEval, PredObject};
+use super::types::{BoxXywh, GtObject, ImageEval, PredObject, Segmentation};
 
 /// What overlap the evaluation scores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -306,7 +306,7 @@ fn evaluate_image(
     dts.truncate(params.max_dets);
 
     // Regular ground truth first, ignored last, each in file order.
-    let gt_ignored = |g: &&super::types::GtObject| g.iscrowd || g.area_px2 < area_lo || g.area_px2 > area_hi;
+    let gt_ignored = |g: &&GtObject| g.iscrowd || g.area_px2 < area_lo || g.area_px2 > area_hi;
     let mut gts_sorted: Vec<_> = gts.iter().filter(|g| !gt_ignored(g)).copied().collect();
     let num_gt = gts_sorted.len();
     gts_sorted.extend(gts.iter().filter(|g| gt_ignored(g)).copied());
@@ -360,7 +360,7 @@ fn evaluate_image(
 fn iou_matrix(
     image: &ImageEval,
     dts: &[&PredObject],
-    gts: &[&super::types::GtObject],
+    gts: &[&GtObject],
     iou_type: IouType,
 ) -> Result<Vec<Vec<f64>>, EvalError> {
     match iou_type {
@@ -369,7 +369,7 @@ fn iou_matrix(
         }
         IouType::Segm => {
             let (h, w) = (image.truth.height, image.truth.width);
-            let to_rle = |seg: &Option<super::types::Segmentation>, b: &super::types::BoxXywh| match seg {
+            let to_rle = |seg: &Option<Segmentation>, b: &BoxXywh| match seg {
                 Some(s) => s.to_rle(h, w),
                 None => Rle::from_box(b, h, w),
             };
@@ -389,7 +389,7 @@ fn iou_matrix(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::eval::types::{BoxXywh, GtObject, ImageTruth};
+    use crate::eval::types::ImageTruth;
 
     fn bx(x: f64, y: f64, w: f64, h: f64) -> BoxXywh {
         BoxXywh { x, y, w, h }

@@ -19,6 +19,7 @@ use super::error::EvalError;
 use super::mask::Rle;
 use super::types::{
     BoxXywh, CutPoseRecord, GtObject, ImageEval, ImageTruth, KeypointXyv, PredObject, Segmentation,
+    base_name, file_stem,
 };
 
 /// A COCO category.
@@ -58,17 +59,6 @@ impl CocoDataset {
         ids.dedup();
         ids
     }
-}
-
-/// Base name of a path written with `/` or `\`.
-pub(crate) fn base_name(path: &str) -> &str {
-    path.rsplit(['/', '\\']).next().unwrap_or(path)
-}
-
-/// File name without its last extension.
-fn stem(name: &str) -> &str {
-    let b = base_name(name);
-    b.rsplit_once('.').map_or(b, |(s, _)| s)
 }
 
 fn find_by_name<'a>(images: &'a [ImageTruth], name: &str) -> Option<&'a ImageTruth> {
@@ -346,7 +336,7 @@ pub fn pair_results(images: Vec<ImageTruth>, results: Vec<CocoResult>) -> Result
             CocoImageRef::Name(name) => out
                 .iter()
                 .position(|e| e.truth.file_name == *name)
-                .or_else(|| out.iter().position(|e| stem(&e.truth.file_name) == name.as_str())),
+                .or_else(|| out.iter().position(|e| file_stem(&e.truth.file_name) == name.as_str())),
         };
         let n = n.ok_or_else(|| {
             EvalError::Inconsistent(format!("a result names image {:?}, not in the dataset", r.image))

@@ -23,9 +23,8 @@
 
 use serde::Deserialize;
 
-use super::coco_json::base_name;
 use super::error::EvalError;
-use super::types::{BoxXywh, GtObject, ImageTruth, KeypointXyv, Segmentation};
+use super::types::{BoxXywh, GtObject, ImageTruth, KeypointXyv, Segmentation, base_name};
 
 /// A parsed Labelme file.
 #[derive(Debug, Clone, PartialEq)]

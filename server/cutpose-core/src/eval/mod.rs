@@ -39,6 +39,7 @@ pub use matching::MatchParams;
 pub use pck::{PckNorm, PckParams};
 pub use report::{EvalConfig, Report, evaluate};
 pub use types::{
-    BoxXywh, ClassInfo, CutPoseRecord, GtObject, ImageEval, ImageTruth, KeypointXyv, PredObject, Segmentation,
+    BoxXywh, ClassInfo, CutPoseRecord, GtObject, ImageEval, ImageTruth, KeypointXyv, PredObject,
+    Segmentation, pair_by_file_name,
 };
 pub use yolo::{YoloTask, parse_yolo_predictions, parse_yolo_truth, write_yolo_labels};

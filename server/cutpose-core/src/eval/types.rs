@@ -250,6 +250,37 @@ pub struct ClassInfo {
     pub name: String,
 }
 
+/// Base name of a path written with `/` or `\\` (Labelme on Windows writes `..\\images\\a.jpg`).
+pub fn base_name(path: &str) -> &str {
+    path.rsplit(['/', '\\']).next().unwrap_or(path)
+}
+
+/// Base name without its last extension (`rows/img_7.jpg` → `img_7`).
+pub fn file_stem(path: &str) -> &str {
+    let b = base_name(path);
+    b.rsplit_once('.').map_or(b, |(s, _)| s)
+}
+
+/// Pairs ground truth with predictions named by file: an exact file name, else the same
+/// base name, else the same stem (so `labels/img_7.txt` finds `images/img_7.jpg`). Every
+/// image is kept, with or without predictions; a name that finds no image is an error.
+pub fn pair_by_file_name(
+    truths: Vec<ImageTruth>,
+    predictions: Vec<(String, Vec<PredObject>)>,
+) -> Result<Vec<ImageEval>, EvalError> {
+    let mut out: Vec<ImageEval> =
+        truths.into_iter().map(|truth| ImageEval { truth, predictions: vec![] }).collect();
+    for (name, preds) in predictions {
+        let find = |f: &dyn Fn(&ImageTruth) -> bool| out.iter().position(|e| f(&e.truth));
+        let n = find(&|t| t.file_name == name)
+            .or_else(|| find(&|t| base_name(&t.file_name) == base_name(&name)))
+            .or_else(|| find(&|t| file_stem(&t.file_name) == file_stem(&name)))
+            .ok_or_else(|| EvalError::Inconsistent(format!("predictions for `{name}`: no such image")))?;
+        out[n].predictions.extend(preds);
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -275,6 +306,26 @@ mod tests {
         assert_eq!(x, BoxXywh { x: 1.0, y: 2.0, w: 3.0, h: 6.0 });
         assert_eq!(x.to_bbox(), b);
         assert_eq!(x.area_px2(), 18.0);
+    }
+
+    #[test]
+    fn pairing_by_name_stem_and_base_name() {
+        let t = |id: u64, name: &str| ImageTruth {
+            image_id: id,
+            file_name: name.into(),
+            width: 1,
+            height: 1,
+            objects: vec![],
+        };
+        let p = PredObject::from_box(0, BoxXywh { x: 0.0, y: 0.0, w: 1.0, h: 1.0 }, 0.5);
+        let paired = pair_by_file_name(
+            vec![t(1, "images/a.jpg"), t(2, "images/b.jpg"), t(3, "c.png")],
+            vec![("labels/a.txt".into(), vec![p.clone()]), ("b.jpg".into(), vec![p.clone(), p.clone()])],
+        )
+        .unwrap();
+        assert_eq!(paired.iter().map(|e| e.predictions.len()).collect::<Vec<_>>(), vec![1, 2, 0]);
+        assert!(pair_by_file_name(vec![t(1, "a.jpg")], vec![("z.txt".into(), vec![])]).is_err());
+        assert_eq!(file_stem("..\\imgs\\IMG_1.JPG"), "IMG_1");
     }
 
     #[test]
