@@ -2,7 +2,8 @@
 //!
 //! A ground-truth keypoint with `v > 0` counts; `v = 0` (not labelled) is excluded. It is
 //! correct when `‖pred − gt‖ / norm < α` (strict). Predictions are paired with ground
-//! truth by the box matching of [`super::matching`] (IoU ≥ 0.5, greedy by score); the
+//! truth by the box matching of [`super::matching`] (same class, box IoU ≥ 0.5, greedy
+//! by descending score, predictions below the matching confidence dropped); the
 //! labelled keypoints of an unmatched object, or of a match whose prediction has no
 //! keypoints, count as incorrect. Crowd objects are not scored. The prediction's own
 //! keypoint confidence is not read.
