@@ -132,4 +132,23 @@ fn score_is_resumable_and_skips_bad_files() {
         serde_json::from_str(&std::fs::read_to_string(out.join("predictions.json")).expect("preds"))
             .expect("json");
     assert_eq!(preds.as_array().map(Vec::len), Some(5));
+
+    // Evaluation: every frame's tomato is labelled, plus one unlabelled-by-the-model object.
+    let gt = temp_dir("score-gt");
+    for i in 0..5 {
+        std::fs::write(gt.join(format!("f{i}.txt")), "0 0.5 0.458333 0.1875 0.5\n").expect("label");
+    }
+    std::fs::write(gt.join("f0.txt"), "0 0.5 0.458333 0.1875 0.5\n0 0.1 0.1 0.05 0.05\n").expect("label");
+    let mut with_gt = args.to_vec();
+    with_gt.extend(["--gt", gt.to_str().expect("utf-8")]);
+    let (code, stdout, err) = run(&with_gt, &root());
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("mAP50-95") && stdout.contains("tomato"), "{stdout}");
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    assert_eq!(metrics["instances"], 6);
+    let all = &metrics["rows"][0];
+    assert!((all["precision"].as_f64().unwrap_or(0.0) - 1.0).abs() < 1e-9, "{all}");
+    assert!((all["recall"].as_f64().unwrap_or(0.0) - 5.0 / 6.0).abs() < 1e-9, "{all}");
 }

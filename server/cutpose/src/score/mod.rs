@@ -6,10 +6,12 @@
 //! - [`source`] — which files, the depth pairing rule, the camera of each frame.
 //! - [`journal`] — the resumable JSON Lines journal and atomic writes.
 //! - [`outputs`] — CSV, labels, COCO predictions derived from the journal.
+//! - [`gt`] — ground truth (COCO, YOLO, Labelme) paired with the frames, for `--gt`.
 //!
 //! Decoding runs on one thread per core feeding a bounded queue; the pipeline takes up to
 //! `--batch` decoded frames at a time so each model runs once per batch.
 
+pub mod gt;
 pub mod journal;
 pub mod outputs;
 pub mod source;
@@ -198,6 +200,14 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     let (_, mut records) = Journal::open(&journal_path)?;
     records.sort_by(|a, b| a.frame.cmp(&b.frame));
     write_outputs(&records, &args.out, args.save_txt)?;
+    if let Some(gt_path) = &args.gt {
+        let kp_names = models.keypoints.map_or(&models.detector.keypoint_names, |k| &k.keypoint_names);
+        let (images, classes) = gt::load(gt_path, &records, &models.detector.class_names, kp_names)?;
+        let report = cutpose_core::eval::evaluate(&images, &classes, kp_names, &Default::default())
+            .map_err(|e| anyhow::anyhow!("evaluation failed: {e}"))?;
+        println!("{}", report.render_table());
+        journal::write_atomic(&args.out.join("metrics.json"), &serde_json::to_vec_pretty(&report)?)?;
+    }
     let scored = todo.len();
     let elapsed = started.elapsed().as_secs_f64();
     println!(

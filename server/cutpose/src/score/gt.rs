@@ -1,0 +1,123 @@
+//! Ground truth for `cutpose score --gt`: a COCO JSON file, or a folder of YOLO txt /
+//! Labelme JSON files, paired with the scored frames; predictions from the journal.
+//!
+//! Pairing: a COCO image by file name (then base name); in a folder, `<gt>/<key>.txt` or
+//! `.json` (the frame's relative path with its extension replaced), then `<gt>/<stem>.txt`
+//! / `.json`. A frame without a label file is a background image (no objects), as in
+//! Ultralytics. Classes: COCO categories are matched to model classes by name
+//! (case-insensitive); when no name matches, category ids are taken as class ids.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use cutpose_core::eval::{
+    BoxXywh, ClassInfo, CutPoseRecord, ImageEval, ImageTruth, KeypointXyv, PredObject, YoloTask,
+    parse_coco_dataset, parse_labelme, parse_yolo_truth,
+};
+use cutpose_core::target::Target;
+
+use super::journal::FrameRecord;
+
+/// A prediction in the eval module's terms; `class_of` maps a model class id to the
+/// dataset's class id.
+fn prediction(t: &Target, class_of: &dyn Fn(usize) -> usize) -> PredObject {
+    let [x1, y1, x2, y2] = t.bbox;
+    let mut p =
+        PredObject::from_box(class_of(t.class_id), BoxXywh { x: x1, y: y1, w: x2 - x1, h: y2 - y1 }, t.score);
+    if !t.keypoints.is_empty() {
+        p.keypoints =
+            Some(t.keypoints.iter().map(|k| KeypointXyv { x: k.uv[0], y: k.uv[1], v: k.score }).collect());
+    }
+    p.cut_pose = t.cut_pose.as_ref().map(|c| CutPoseRecord {
+        cut_point_m: c.position,
+        pedicel_direction: c.direction,
+        yaw_deg: c.yaw_deg,
+        pitch_deg: c.pitch_deg,
+    });
+    p
+}
+
+fn label_file(gt: &Path, key: &str, ext: &str) -> Option<PathBuf> {
+    let rel = Path::new(key).with_extension(ext);
+    let by_key = gt.join(&rel);
+    if by_key.is_file() {
+        return Some(by_key);
+    }
+    let by_stem = gt.join(rel.file_name()?);
+    by_stem.is_file().then_some(by_stem)
+}
+
+/// Pairs every readable frame with its ground truth.
+pub fn load(
+    gt: &Path,
+    records: &[FrameRecord],
+    class_names: &[String],
+    keypoint_names: &[String],
+) -> anyhow::Result<(Vec<ImageEval>, Vec<ClassInfo>)> {
+    let frames: Vec<&FrameRecord> = records.iter().filter(|r| r.error.is_none()).collect();
+    if gt.is_file() {
+        let text = std::fs::read_to_string(gt).with_context(|| format!("reading {}", gt.display()))?;
+        let dataset = parse_coco_dataset(&text).with_context(|| format!("parsing COCO {}", gt.display()))?;
+        let by_name: HashMap<String, usize> =
+            dataset.categories.iter().map(|c| (c.name.to_lowercase(), c.id)).collect();
+        let mapping: Vec<Option<usize>> =
+            class_names.iter().map(|n| by_name.get(&n.to_lowercase()).copied()).collect();
+        let named = mapping.iter().any(Option::is_some);
+        let class_of =
+            |id: usize| if named { mapping.get(id).copied().flatten().unwrap_or(usize::MAX) } else { id };
+        let classes =
+            dataset.categories.iter().map(|c| ClassInfo { id: c.id, name: c.name.clone() }).collect();
+        let mut images = Vec::new();
+        for (i, r) in frames.iter().enumerate() {
+            let truth = dataset
+                .image_by_file_name(&r.frame)
+                .or_else(|| dataset.image_by_file_name(&r.rgb))
+                .cloned()
+                .unwrap_or_else(|| ImageTruth {
+                    image_id: 1_000_000 + i as u64,
+                    file_name: r.frame.clone(),
+                    width: r.width,
+                    height: r.height,
+                    objects: Vec::new(),
+                });
+            let predictions = r.targets.iter().map(|t| prediction(t, &class_of)).collect();
+            images.push(ImageEval { truth, predictions });
+        }
+        return Ok((images, classes));
+    }
+    let classes =
+        class_names.iter().enumerate().map(|(id, name)| ClassInfo { id, name: name.clone() }).collect();
+    let mut images = Vec::new();
+    for (i, r) in frames.iter().enumerate() {
+        let image_id = i as u64 + 1;
+        let objects = if let Some(p) = label_file(gt, &r.frame, "txt") {
+            let text = std::fs::read_to_string(&p)?;
+            let fields =
+                text.lines().find(|l| !l.trim().is_empty()).map_or(0, |l| l.split_whitespace().count());
+            let task = if !keypoint_names.is_empty() && fields > 6 {
+                let k = keypoint_names.len();
+                YoloTask::Pose { keypoints: k, dims: if fields == 5 + 3 * k { 3 } else { 2 } }
+            } else {
+                YoloTask::Detect
+            };
+            parse_yolo_truth(&text, r.width, r.height, task)
+                .with_context(|| format!("parsing {}", p.display()))?
+        } else if let Some(p) = label_file(gt, &r.frame, "json") {
+            let text = std::fs::read_to_string(&p)?;
+            let parsed = parse_labelme(&text, image_id, class_names, keypoint_names)
+                .with_context(|| format!("parsing Labelme {}", p.display()))?;
+            for w in &parsed.warnings {
+                eprintln!("{}: {w}", p.display());
+            }
+            parsed.truth.objects
+        } else {
+            Vec::new()
+        };
+        let truth =
+            ImageTruth { image_id, file_name: r.frame.clone(), width: r.width, height: r.height, objects };
+        let predictions = r.targets.iter().map(|t| prediction(t, &|id| id)).collect();
+        images.push(ImageEval { truth, predictions });
+    }
+    Ok((images, classes))
+}
