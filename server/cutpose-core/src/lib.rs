@@ -24,6 +24,7 @@ pub mod camera;
 pub mod decode;
 pub mod depth;
 pub mod engine;
+pub mod eval;
 pub mod formats;
 pub mod frame;
 pub mod pipeline;

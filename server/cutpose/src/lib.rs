@@ -11,6 +11,8 @@
 //! - [`kserve`] — the KServe v2 / Open Inference Protocol, shared by both transports.
 //! - [`metrics`] — Prometheus series.
 //! - [`serve`] — wiring: load the repository, bind, serve, shut down.
+//! - [`models_cmd`] — `models list` / `models check`.
+//! - [`score`] — batch scoring of image folders.
 
 pub mod cli;
 pub mod error;
@@ -19,5 +21,7 @@ pub mod http;
 pub mod input;
 pub mod kserve;
 pub mod metrics;
+pub mod models_cmd;
+pub mod score;
 pub mod serve;
 pub mod service;
