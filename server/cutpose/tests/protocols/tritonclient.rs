@@ -1,15 +1,29 @@
-//! `tritonclient` (Python) against both servers, when a Python with `tritonclient[grpc,http]`
-//! and numpy is named by `CUTPOSE_TRITONCLIENT_PYTHON`; otherwise the test says so and
-//! passes. The script also checks that every field of our `inference` proto has Triton's
-//! number, type and label.
+//! `tritonclient` (Python) against both servers: with the Python named by
+//! `CUTPOSE_TRITONCLIENT_PYTHON`, else the project's `.venv/bin/python` (scripts/setup
+//! installs tritonclient there) when it can import tritonclient; without either the test
+//! says so and passes. The script also checks that every field of our `inference` proto has
+//! Triton's number, type and label.
 
 use cutpose::http::{HttpConfig, router};
 
 use super::common::{GrpcServer, service};
 
+/// The Python to run the check with, if one can import tritonclient.
+fn python_with_tritonclient() -> Option<String> {
+    if let Ok(p) = std::env::var("CUTPOSE_TRITONCLIENT_PYTHON") {
+        return Some(p);
+    }
+    let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
+    let imports = std::process::Command::new(venv)
+        .args(["-c", "import numpy, tritonclient.grpc, tritonclient.http"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    imports.then(|| venv.to_string())
+}
+
 #[tokio::test]
 async fn tritonclient_talks_to_both_servers() {
-    let Ok(python) = std::env::var("CUTPOSE_TRITONCLIENT_PYTHON") else {
+    let Some(python) = python_with_tritonclient() else {
         eprintln!(
             "skipped: set CUTPOSE_TRITONCLIENT_PYTHON to a Python with tritonclient[grpc,http] and numpy"
         );
