@@ -112,12 +112,8 @@ pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<()
     let http_task = tokio::spawn(
         axum::serve(http_listener, router).with_graceful_shutdown(stopped(stop_rx.clone())).into_future(),
     );
-    // GRPC-WIRING: replaced when the gRPC adapter lands.
-    let grpc_task = tokio::spawn(async move {
-        let _keep = grpc_listener;
-        stopped(stop_rx.clone()).await;
-        Ok::<(), std::io::Error>(())
-    });
+    let grpc_task =
+        tokio::spawn(crate::grpc::serve(grpc_listener, service.clone(), stopped(stop_rx.clone())));
 
     // Load in the background so liveness answers while the models warm up.
     let dir = args.models.clone();
