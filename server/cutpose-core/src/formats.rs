@@ -366,10 +366,10 @@ pub fn check_contract(
             for (bins, size, axis) in
                 [(outs[0].shape[2], facts.input_w, "W"), (outs[1].shape[2], facts.input_h, "H")]
             {
-                if let (Some(b), Some(s)) = (bins, size) {
-                    if b < s {
-                        return Err(format!("{format} expects at least {axis} bins per axis; {}", found()));
-                    }
+                if let (Some(b), Some(s)) = (bins, size)
+                    && b < s
+                {
+                    return Err(format!("{format} expects at least {axis} bins per axis; {}", found()));
                 }
             }
         }

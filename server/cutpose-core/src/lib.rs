@@ -14,6 +14,7 @@
 //! - [`decode`] — raw model outputs → detections, masks, keypoints.
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
 //! - [`frame`], [`target`] — what pipelines take and return.
+//! - [`grape`] — grape pipeline P2: ROI segmentation, region depth, fallbacks, temporal filters.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
 
@@ -23,6 +24,7 @@ pub mod depth;
 pub mod engine;
 pub mod formats;
 pub mod frame;
+pub mod grape;
 pub mod pose;
 pub mod pyliteral;
 pub mod target;
