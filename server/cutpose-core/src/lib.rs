@@ -20,11 +20,16 @@
 
 pub mod boxes;
 pub mod camera;
+pub mod decode;
 pub mod depth;
 pub mod engine;
+pub mod eval;
 pub mod formats;
 pub mod frame;
 pub mod grape;
+pub mod pipeline;
 pub mod pose;
+pub mod preprocess;
 pub mod pyliteral;
 pub mod target;
+pub mod testing;

@@ -279,6 +279,17 @@ pub struct GrapeTimings {
     pub postprocess_s: f64,
 }
 
+impl GrapeTimings {
+    /// As the pipelines' stage timings: `preprocess`, `infer:<seg_model>`, `postprocess` (ms).
+    pub fn to_stages(&self, seg_model: &str) -> crate::pipeline::Timings {
+        let mut t = crate::pipeline::Timings::default();
+        t.add("preprocess", self.preprocess_s * 1e3);
+        t.add(&format!("infer:{seg_model}"), self.inference_s * 1e3);
+        t.add("postprocess", self.postprocess_s * 1e3);
+        t
+    }
+}
+
 /// The cut points of a frame's grape clusters (module doc). One segmentation run (chunks of
 /// `seg.max_batch`) covers all targets.
 pub fn grape_cut_points(

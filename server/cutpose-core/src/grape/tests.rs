@@ -105,6 +105,11 @@ fn many_targets_share_one_run_in_chunks() {
         .expect("pipeline");
     assert_eq!(results.len(), 5);
     assert_eq!(engine.runs(), 3, "batches of 2, 2, 1");
+    let (_, t) =
+        grape_cut_points_timed(&frame, &dets, &planted_spec("seg", 2), &engine, &GrapeParams::default())
+            .expect("pipeline");
+    let stages = t.to_stages("seg");
+    assert!(stages.total_of("infer:seg") > 0.0 && stages.total_of("postprocess") > 0.0);
     assert!(results.iter().all(|r| r.method == Some(GrapeMethod::Segmented)));
     let first = results[0].cut_point.expect("point");
     assert!(results.iter().all(|r| r.cut_point == Some(first)), "same ROI, same answer in any batch slot");
