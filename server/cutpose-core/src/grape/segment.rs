@@ -10,7 +10,7 @@ use ndarray::{ArrayD, Axis, IxDyn};
 use super::GrapeError;
 use super::roi::{PixelRect, Roi, cell_index};
 use crate::engine::{Engine, Tensor};
-use crate::formats::ModelSpec;
+use crate::formats::{ModelFormat, ModelSpec};
 
 /// Name of the semantic segmenter's input (contract `semantic`).
 pub const SEMANTIC_INPUT: &str = "input";
@@ -31,8 +31,14 @@ pub struct SegClasses {
 }
 
 impl SegClasses {
-    /// Finds the classes in `seg.class_names`.
+    /// Finds the classes in `seg.class_names`; the model must be of format `semantic`.
     pub fn from_spec(seg: &ModelSpec) -> Result<Self, GrapeError> {
+        if seg.format != ModelFormat::Semantic {
+            return Err(GrapeError::BadOutput {
+                model: seg.name.clone(),
+                reason: format!("format '{}' is not a semantic segmenter", seg.format),
+            });
+        }
         let find = |names: &[&str]| -> Option<u8> {
             names.iter().find_map(|want| {
                 seg.class_names
@@ -171,7 +177,7 @@ pub fn segment_rois(
 mod tests {
     use super::*;
     use crate::boxes::NmsParams;
-    use crate::formats::{ModelFormat, ModelRole};
+    use crate::formats::ModelRole;
 
     pub(crate) fn spec(names: &[&str]) -> ModelSpec {
         ModelSpec {
@@ -198,6 +204,9 @@ mod tests {
         assert_eq!(c, SegClasses { grape: 2, stem: 1, branch: None });
         let err = SegClasses::from_spec(&spec(&["background", "stem"])).expect_err("no grape");
         assert!(err.to_string().contains("grape"), "{err}");
+        let mut yolo = spec(&["grape", "stem"]);
+        yolo.format = ModelFormat::Yolov8;
+        assert!(SegClasses::from_spec(&yolo).is_err());
     }
 
     #[test]
