@@ -14,6 +14,7 @@
 //! - [`decode`] — raw model outputs → detections, masks, keypoints.
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
 //! - [`frame`], [`target`] — what pipelines take and return.
+//! - [`grape`] — grape pipeline P2: ROI segmentation, region depth, fallbacks, temporal filters.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
 //! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
@@ -27,6 +28,7 @@ pub mod engine;
 pub mod eval;
 pub mod formats;
 pub mod frame;
+pub mod grape;
 pub mod pipeline;
 pub mod pose;
 pub mod preprocess;
