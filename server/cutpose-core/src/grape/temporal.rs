@@ -20,13 +20,13 @@ pub const DEFAULT_TAU_S: f64 = 0.066;
 /// Seed 001 selects over 8 frames.
 pub const DEFAULT_WINDOW_FRAMES: usize = 8;
 
-/// First-order low-pass `1/(1 + τs)` discretised by the bilinear transform, per axis:
+/// The first-order low-pass of SPEC P2 step 6 ([`crate::temporal::LowPass`], shared with the
+/// stream tracker) driven by frame timestamps:
 ///
 /// `out_k = (T·(in_k + in_{k−1}) − (T − 2τ)·out_{k−1}) / (T + 2τ)`
 ///
 /// with `T` the time since the previous sample (from timestamps; [`DEFAULT_PERIOD_S`] when
-/// a timestamp is missing or not after the previous one). The first sample passes through
-/// (`in_{−1} = out_{−1} = in_0`, which the formula maps to `out_0 = in_0`).
+/// a timestamp is missing or not after the previous one). The first sample passes through.
 ///
 /// The bilinear pole `(T − 2τ)/(T + 2τ)` tends to −1 as `T` grows, so after a pause the
 /// filter would ring; a gap longer than `reset_gap_s` restarts it at the new sample instead.
@@ -40,14 +40,7 @@ pub struct LowPass {
     /// Gap after which the filter restarts, seconds.
     pub reset_gap_s: f64,
     #[serde(skip)]
-    state: Option<LowPassState>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct LowPassState {
-    input: Point3<f64>,
-    output: Point3<f64>,
-    timestamp_s: Option<f64>,
+    state: Option<(crate::temporal::LowPass<3>, Option<f64>)>,
 }
 
 impl Default for LowPass {
@@ -69,7 +62,7 @@ impl LowPass {
 
     /// The last output, if any.
     pub fn output(&self) -> Option<Point3<f64>> {
-        self.state.map(|s| s.output)
+        self.state.as_ref().and_then(|(f, _)| f.output()).map(Point3::from)
     }
 
     /// The sampling period between the previous sample and one at `timestamp_s`, seconds.
@@ -87,28 +80,24 @@ impl LowPass {
             return self.output();
         }
         let timestamp_s = timestamp_s.filter(|t| t.is_finite());
-        let Some(prev) = self.state else {
-            self.state = Some(LowPassState { input, output: input, timestamp_s });
-            return Some(input);
+        let sample = [input.x, input.y, input.z];
+        let (t, restart) = match &self.state {
+            None => (self.default_period_s, true),
+            Some((_, previous)) => {
+                let t = self.period_s(*previous, timestamp_s);
+                (t, t > self.reset_gap_s)
+            }
         };
-        let t = self.period_s(prev.timestamp_s, timestamp_s);
-        let tau = self.tau_s.max(0.0);
-        if t > self.reset_gap_s || (t + 2.0 * tau).is_nan() || t + 2.0 * tau <= 0.0 {
-            self.state = Some(LowPassState { input, output: input, timestamp_s });
+        if restart {
+            let mut f = crate::temporal::LowPass::<3>::new(self.tau_s);
+            f.update(sample, t);
+            self.state = Some((f, timestamp_s));
             return Some(input);
         }
-        let out =
-            ((input.coords + prev.input.coords) * t - prev.output.coords * (t - 2.0 * tau)) / (t + 2.0 * tau);
-        let output = Point3::from(out);
-        if !output.iter().all(|v| v.is_finite()) {
-            return Some(prev.output);
-        }
-        self.state = Some(LowPassState {
-            input,
-            output,
-            timestamp_s: timestamp_s.or(prev.timestamp_s.map(|p| p + t)),
-        });
-        Some(output)
+        let (filter, previous) = self.state.as_mut()?;
+        let out = filter.update(sample, t);
+        *previous = timestamp_s.or(previous.map(|p| p + t));
+        Some(Point3::from(out))
     }
 }
 
