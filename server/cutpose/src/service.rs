@@ -12,7 +12,9 @@ use cutpose_core::boxes::NmsParams;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::engine::Engine;
 use cutpose_core::formats::{ModelRole, ModelSpec, TensorInfo};
+use cutpose_core::grape::GrapeParams;
 use cutpose_core::pipeline::Timings;
+use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato};
 use cutpose_core::pose::rigid_from_rows;
 use cutpose_core::target::Target;
@@ -341,6 +343,29 @@ pub fn process_frame(
             }
             params.base_from_camera = base;
             run_tomato(&frame, &tm, &params, engine, &mut timings)?
+        }
+        "grape" => {
+            let (default_det, default_seg) = catalog.pipelines.grape.clone().ok_or_else(|| {
+                ServiceError::NotFound("this repository configures no grape pipeline".to_string())
+            })?;
+            let det = spec(catalog, opts.detector.as_deref().unwrap_or(&default_det), "detector")?;
+            let seg = spec(catalog, opts.segmenter.as_deref().unwrap_or(&default_seg), "segmenter")?;
+            if seg.role != ModelRole::SemanticSegmenter {
+                return Err(ServiceError::Invalid(format!(
+                    "model '{}' is not a semantic segmenter",
+                    seg.name
+                )));
+            }
+            models.insert("detector".to_string(), det.name.clone());
+            models.insert("segmenter".to_string(), seg.name.clone());
+            let nms = NmsParams {
+                conf: opts.conf.unwrap_or(det.nms.conf),
+                iou: opts.iou.unwrap_or(det.nms.iou),
+                max_det: opts.max_det.unwrap_or(det.nms.max_det),
+                agnostic: det.nms.agnostic,
+            };
+            let gm = GrapeModels { detector: det, segmenter: seg };
+            run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
         }
         other => {
             return Err(ServiceError::Invalid(format!(

@@ -4,6 +4,7 @@
 //! `Server-Timing` header without the pipelines knowing about either.
 
 mod detect;
+pub mod grape;
 pub mod tomato;
 
 use std::time::Instant;
