@@ -5,8 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 py=.venv/bin/python
 bin=${CUTPOSE_BIN:-target/debug/cutpose}
-"$py" -m grpc_tools.protoc -I proto --python_out=clients/python/cutpose_client/_proto \
-  --grpc_python_out=clients/python/cutpose_client/_proto proto/cutpose/v1/cutpose.proto proto/kserve/grpc_service.proto 2>/dev/null || true
+clients/python/generate_stubs.sh
 ports=$("$py" - <<'PY'
 import socket
 s = [socket.socket() for _ in range(2)]
