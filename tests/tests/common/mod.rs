@@ -117,9 +117,14 @@ pub fn multipart(parts: &[(&str, &[u8])]) -> (String, Vec<u8>) {
 
 /// POSTs a frame to `/v1/cut-poses`; returns status and JSON body.
 pub fn post_frame(server: &Server, parts: &[(&str, &[u8])]) -> (u16, serde_json::Value) {
+    post_frame_to(&server.http, parts)
+}
+
+/// [`post_frame`] to a base URL.
+pub fn post_frame_to(http: &str, parts: &[(&str, &[u8])]) -> (u16, serde_json::Value) {
     let (ct, body) = multipart(parts);
     let resp = reqwest::blocking::Client::new()
-        .post(format!("{}/v1/cut-poses", server.http))
+        .post(format!("{http}/v1/cut-poses"))
         .header("content-type", ct)
         .body(body)
         .timeout(Duration::from_secs(60))
