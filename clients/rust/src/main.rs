@@ -45,7 +45,8 @@ fn camera(path: &Path) -> anyhow::Result<v1::CameraIntrinsics> {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    let frames = source::discover(args.dir.to_str().context("folder path is not UTF-8")?, args.camera.as_deref())?;
+    let frames =
+        source::discover(args.dir.to_str().context("folder path is not UTF-8")?, args.camera.as_deref())?;
     anyhow::ensure!(!frames.is_empty(), "no frames in {}", args.dir.display());
     let mut requests = Vec::with_capacity(frames.len());
     for (i, f) in frames.iter().enumerate() {
@@ -86,7 +87,9 @@ async fn main() -> anyhow::Result<()> {
                                 p.get(2).copied().unwrap_or(f64::NAN)
                             );
                         }
-                        None => println!("{key}: {} untracked: {}", t.class, t.reason.clone().unwrap_or_default()),
+                        None => {
+                            println!("{key}: {} untracked: {}", t.class, t.reason.clone().unwrap_or_default())
+                        }
                     }
                 }
             }

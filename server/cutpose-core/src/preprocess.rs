@@ -132,35 +132,75 @@ impl Tap {
     }
 }
 
+/// Output pixels below which resampling stays on the calling thread (a thread costs more
+/// than it saves on a 256×192 crop).
+const PARALLEL_MIN_PIXELS: usize = 1 << 17;
+
 /// Separable bilinear resampling of `img` into the CHW tensor `out`, normalised: every
 /// output pixel `(x, y)` reads the taps `xs[x]`, `ys[y]`; padding pixels get `pad_value`.
 /// Precomputing the taps per row and column keeps the inner loop to four loads and a few
-/// multiply-adds per channel.
+/// multiply-adds per channel. Large outputs (a 640×640 letterbox) are split into row bands
+/// on scoped threads, one per core.
 fn resample(img: &RgbImage, xs: &[Tap], ys: &[Tap], pad_value: f32, norm: &Norm, out: &mut [f32]) {
     let (in_w, in_h) = (xs.len(), ys.len());
     let plane = in_w * in_h;
     debug_assert_eq!(out.len(), 3 * plane);
+    let threads = if plane >= PARALLEL_MIN_PIXELS {
+        std::thread::available_parallelism().map_or(1, |n| n.get()).min(4)
+    } else {
+        1
+    };
+    let (r, rest) = out.split_at_mut(plane);
+    let (g, b) = rest.split_at_mut(plane);
+    if threads <= 1 {
+        resample_rows(img, xs, ys, pad_value, norm, [r, g, b]);
+        return;
+    }
+    let band = in_h.div_ceil(threads) * in_w;
+    std::thread::scope(|scope| {
+        for (i, ((r, g), b)) in r.chunks_mut(band).zip(g.chunks_mut(band)).zip(b.chunks_mut(band)).enumerate()
+        {
+            let rows = &ys[i * (band / in_w)..(i * (band / in_w) + r.len() / in_w)];
+            scope.spawn(move || resample_rows(img, xs, rows, pad_value, norm, [r, g, b]));
+        }
+    });
+}
+
+/// The rows `ys` of the three output planes (each `ys.len() · xs.len()` floats).
+fn resample_rows(
+    img: &RgbImage,
+    xs: &[Tap],
+    ys: &[Tap],
+    pad_value: f32,
+    norm: &Norm,
+    planes: [&mut [f32]; 3],
+) {
+    let in_w = xs.len();
     let raw = img.as_raw();
     let stride = img.width() as usize * 3;
     let padded: [f32; 3] = std::array::from_fn(|c| pad_value * norm.mul[c] + norm.add[c]);
+    let [p0, p1, p2] = planes;
+    let sc = norm.src_channel;
     for (y, ty) in ys.iter().enumerate() {
         let (r0, r1) = (ty.i0 * stride, ty.i1 * stride);
+        let row = y * in_w..(y + 1) * in_w;
+        let (o0, o1, o2) = (&mut p0[row.clone()], &mut p1[row.clone()], &mut p2[row]);
         for (x, tx) in xs.iter().enumerate() {
-            let i = y * in_w + x;
             if !(tx.inside && ty.inside) {
-                for c in 0..3 {
-                    out[c * plane + i] = padded[c];
-                }
+                o0[x] = padded[0];
+                o1[x] = padded[1];
+                o2[x] = padded[2];
                 continue;
             }
             let (c0, c1) = (tx.i0 * 3, tx.i1 * 3);
-            for c in 0..3 {
-                let sc = norm.src_channel[c];
-                let top = f32::from(raw[r0 + c0 + sc]) * tx.w0 + f32::from(raw[r0 + c1 + sc]) * tx.w1;
-                let bottom = f32::from(raw[r1 + c0 + sc]) * tx.w0 + f32::from(raw[r1 + c1 + sc]) * tx.w1;
-                let v = top * ty.w0 + bottom * ty.w1;
-                out[c * plane + i] = v * norm.mul[c] + norm.add[c];
-            }
+            let px = |c: usize| -> f32 {
+                let top = f32::from(raw[r0 + c0 + c]) * tx.w0 + f32::from(raw[r0 + c1 + c]) * tx.w1;
+                let bottom = f32::from(raw[r1 + c0 + c]) * tx.w0 + f32::from(raw[r1 + c1 + c]) * tx.w1;
+                top * ty.w0 + bottom * ty.w1
+            };
+            o0[x] = px(sc[0]) * norm.mul[0] + norm.add[0];
+            o1[x] = px(sc[1]) * norm.mul[1] + norm.add[1];
+            o2[x] = px(sc[2]) * norm.mul[2] + norm.add[2];
         }
     }
 }
@@ -304,6 +344,28 @@ mod tests {
         let mut bgr = vec![0.0; 3 * 16];
         place_into(&img, &p, 4, 4, 114.0, Preprocessing::MmdetBgr, &mut bgr);
         assert!((bgr[4] - (51.0 - 103.53) / 57.375).abs() < 1e-5);
+    }
+
+    #[test]
+    fn threaded_bands_equal_one_pass() {
+        let img = RgbImage::from_fn(640, 480, |x, y| {
+            image::Rgb([(x % 251) as u8, (y % 241) as u8, ((x * y) % 239) as u8])
+        });
+        let p = Placement::letterbox(640, 480, 640, 640);
+        let mut threaded = vec![0.0; 3 * 640 * 640];
+        place_into(&img, &p, 640, 640, 114.0, Preprocessing::UltralyticsRgb, &mut threaded);
+        // The same taps in one pass on this thread.
+        let xs: Vec<Tap> = (0..640).map(|x| Tap::replicate(x as f32, 640)).collect();
+        let ys: Vec<Tap> = (0..640)
+            .map(|y| if (80..560).contains(&y) { Tap::replicate((y - 80) as f32, 480) } else { Tap::PAD })
+            .collect();
+        let mut single = vec![0.0; 3 * 640 * 640];
+        let (r, rest) = single.split_at_mut(640 * 640);
+        let (g, b) = rest.split_at_mut(640 * 640);
+        resample_rows(&img, &xs, &ys, 114.0, &Norm::new(Preprocessing::UltralyticsRgb), [r, g, b]);
+        assert_eq!(threaded, single);
+        // At ratio 1 the letterbox is a copy: pixel (10, 20) lands at (10, 100).
+        assert!((threaded[100 * 640 + 10] - 10.0 / 255.0).abs() < 1e-6);
     }
 
     #[test]

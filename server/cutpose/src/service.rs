@@ -294,15 +294,20 @@ pub fn process_frame(
             (None, Some(json)) => Some(input::parse_camera(json)?),
             (None, None) => None,
         };
-        let rgb = input::decode_rgb(&request.rgb)?;
-        let depth = match &request.depth {
-            Some(bytes) => {
-                let scale = camera.map_or(0.001, |c| c.depth_scale);
-                Some(input::decode_depth(bytes, opts.depth_raw, scale)?)
-            }
-            None => None,
-        };
-        input::frame(rgb, depth, camera)
+        // Colour and depth decode side by side: two PNGs, two cores.
+        let scale = camera.map_or(0.001, |c| c.depth_scale);
+        let (rgb, depth) = std::thread::scope(|scope| {
+            let depth = request
+                .depth
+                .as_deref()
+                .map(|bytes| scope.spawn(move || input::decode_depth(bytes, opts.depth_raw, scale)));
+            let rgb = input::decode_rgb(&request.rgb);
+            let depth = depth.map(|h| {
+                h.join().unwrap_or_else(|_| Err(ServiceError::Internal("depth decoder panicked".into())))
+            });
+            (rgb, depth)
+        });
+        input::frame(rgb?, depth.transpose()?, camera)
     })?;
 
     let pipeline = opts.pipeline.as_deref().unwrap_or("tomato");

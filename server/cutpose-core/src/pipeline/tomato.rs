@@ -183,9 +183,18 @@ fn run_keypoints(
     for group in crops.chunks(spec.max_batch.max(1)) {
         let input = timings.time("preprocess", || {
             let mut data = vec![0.0f32; group.len() * plane];
-            for ((i, crop), out) in group.iter().zip(data.chunks_mut(plane)) {
-                crop.warp_into(images[*i], in_w, in_h, Preprocessing::ImagenetRgb, out);
-            }
+            // Crops are independent: one band of crops per core.
+            let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(group.len()).max(1);
+            let per = group.len().div_ceil(threads);
+            std::thread::scope(|scope| {
+                for (crops, out) in group.chunks(per).zip(data.chunks_mut(per * plane)) {
+                    scope.spawn(move || {
+                        for ((i, crop), out) in crops.iter().zip(out.chunks_mut(plane)) {
+                            crop.warp_into(images[*i], in_w, in_h, Preprocessing::ImagenetRgb, out);
+                        }
+                    });
+                }
+            });
             Array4::from_shape_vec((group.len(), 3, in_h, in_w), data).map(|a| a.into_dyn())
         });
         let input = input.map_err(|e| PipelineError::Config(e.to_string()))?;
