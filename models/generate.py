@@ -910,8 +910,10 @@ format = "simcc"
 file = "simcc-like.onnx"
 keypoints = ["branch_point", "abscission", "calyx", "fruit_center"]
 
+# yolov8n-like-4 (four planted boxes whatever the image) so that `cutpose score` and
+# scripts/bench_score have the same four crops per frame to run through simcc-like.
 [pipelines.tomato]
-detector = "yolov8n-like"
+detector = "yolov8n-like-4"
 keypoints = "simcc-like"
 """
 
@@ -978,7 +980,7 @@ def bench(out: Path) -> int:
               f"{size / 1e6:.1f} MB")
     (out / "manifest.toml").write_text(BENCH_MANIFEST.format(
         det_gflops=flops["yolov8n-like.onnx"] / 1e9, kpt_gflops=flops["simcc-like.onnx"] / 1e9))
-    print(f"{out / 'manifest.toml'}: pipeline 'tomato' = yolov8n-like + simcc-like")
+    print(f"{out / 'manifest.toml'}: pipeline 'tomato' = yolov8n-like-4 + simcc-like")
     return 0
 
 
