@@ -1,5 +1,5 @@
 //! The command line through the real binary: `models check`, `models list`, ORT discovery
-//! errors, and `score` (resumable, bad files skipped).
+//! errors, and `score` (resumable, bad files skipped, plots and annotated images).
 
 mod common;
 
@@ -151,4 +151,33 @@ fn score_is_resumable_and_skips_bad_files() {
     let all = &metrics["rows"][0];
     assert!((all["precision"].as_f64().unwrap_or(0.0) - 1.0).abs() < 1e-9, "{all}");
     assert!((all["recall"].as_f64().unwrap_or(0.0) - 5.0 / 6.0).abs() < 1e-9, "{all}");
+    // The PR curve is always plotted with --gt; these labels have no cut poses, so no
+    // error histograms.
+    assert!(out.join("plots/pr_curve.png").is_file());
+    assert!(!out.join("plots/yaw_error_deg.png").exists());
+
+    // --save-images on a finished run draws the frames journaled without images...
+    let mut with_images = args.to_vec();
+    with_images.push("--save-images");
+    let (code, stdout, err) = run(&with_images, &root());
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("drew 5 images"), "{stdout}");
+    // ...and a frame scored again is drawn during the run, before its journal line.
+    let text = std::fs::read_to_string(&journal).expect("journal");
+    let mut lines: Vec<&str> = text.lines().collect();
+    let last: serde_json::Value = serde_json::from_str(lines.pop().expect("a line")).expect("json");
+    std::fs::write(&journal, format!("{}\n", lines.join("\n"))).expect("write");
+    let key = last["frame"].as_str().expect("key");
+    let image = out.join("images").join(Path::new(key).with_extension("jpg"));
+    let _ = std::fs::remove_file(&image);
+    let (code, stdout, err) = run(&with_images, &root());
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("scored 1 new frames") && !stdout.contains("drew"), "{stdout}");
+    if last["error"].is_null() {
+        assert!(image.is_file(), "{}", image.display());
+    }
+    for i in 0..5 {
+        assert!(out.join(format!("images/rgb/f{i}.jpg")).is_file());
+    }
+    assert!(!out.join("images/rgb/broken.jpg").exists());
 }

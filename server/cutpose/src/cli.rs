@@ -111,9 +111,13 @@ pub struct ScoreArgs {
     /// Write Ultralytics-style labels/<stem>.txt.
     #[arg(long)]
     pub save_txt: bool,
-    /// Write annotated images.
+    /// Write annotated images to images/<key>.jpg (boxes, keypoints, skeleton, cut-pose axes).
     #[arg(long)]
     pub save_images: bool,
+    /// TrueType font for plot and image text (default: DejaVu Sans where installed; without
+    /// a font, plots and images are drawn without text).
+    #[arg(long, env = "CUTPOSE_FONT")]
+    pub font: Option<PathBuf>,
     /// Images per batch.
     #[arg(long, env = "CUTPOSE_BATCH", default_value_t = 8)]
     pub batch: usize,

@@ -120,9 +120,12 @@ pub fn cut_pose_report_from_pairs(
     })
 }
 
-/// Cut-pose errors of the box-matched pairs (`matches[i]` of `images[i]`); `None` when
-/// no matched pair has a cut pose on both sides.
-pub fn cut_pose_report(images: &[ImageEval], matches: &[ImageMatches]) -> Option<CutPoseReport> {
+/// The box-matched `(truth, prediction)` pairs that both carry a cut pose, in image and
+/// match order, and the number of ground-truth objects that carry one.
+fn matched_pairs(
+    images: &[ImageEval],
+    matches: &[ImageMatches],
+) -> (Vec<(CutPoseRecord, CutPoseRecord)>, usize) {
     let mut pairs = Vec::new();
     let mut with_truth = 0;
     for (im, m) in images.iter().zip(matches) {
@@ -133,8 +136,21 @@ pub fn cut_pose_report(images: &[ImageEval], matches: &[ImageMatches]) -> Option
             }
         }
     }
+    (pairs, with_truth)
+}
+
+/// Cut-pose errors of the box-matched pairs (`matches[i]` of `images[i]`); `None` when
+/// no matched pair has a cut pose on both sides.
+pub fn cut_pose_report(images: &[ImageEval], matches: &[ImageMatches]) -> Option<CutPoseReport> {
+    let (pairs, with_truth) = matched_pairs(images, matches);
     let unmatched = with_truth - pairs.len();
     cut_pose_report_from_pairs(&pairs, unmatched)
+}
+
+/// The error of every pair [`cut_pose_report`] summarises, one per pair in image and match
+/// order (for histograms, or statistics other than the report's).
+pub fn cut_pose_errors(images: &[ImageEval], matches: &[ImageMatches]) -> Vec<CutPoseError> {
+    matched_pairs(images, matches).0.iter().map(|(t, p)| cut_pose_error(t, p)).collect()
 }
 
 #[cfg(test)]
@@ -182,6 +198,34 @@ mod tests {
         assert_eq!(s.max, 4.0);
         assert!(error_stats(&[]).is_none());
         assert_eq!(error_stats(&[7.0]).unwrap().p90, 7.0);
+    }
+
+    #[test]
+    fn errors_per_pair_agree_with_the_report() {
+        use crate::eval::matching::{MatchParams, match_dataset};
+        use crate::eval::types::{BoxXywh, GtObject, ImageTruth, PredObject};
+        let b = |x: f64| BoxXywh { x, y: 0.0, w: 10.0, h: 10.0 };
+        let mut objects = Vec::new();
+        let mut predictions = Vec::new();
+        for (i, yaw) in [1.0, 4.0].into_iter().enumerate() {
+            let x = 20.0 * i as f64;
+            let mut g = GtObject::from_box(i as u64 + 1, 0, b(x));
+            g.cut_pose = Some(pose([0.0, 0.0, 0.5], [0.0, -1.0, 0.0], 0.0, 0.0));
+            objects.push(g);
+            let mut p = PredObject::from_box(0, b(x), 0.9);
+            p.cut_pose = Some(pose([0.0, 0.0, 0.5], [0.0, -1.0, 0.0], yaw, 0.0));
+            predictions.push(p);
+        }
+        let images = vec![ImageEval {
+            truth: ImageTruth { image_id: 1, file_name: "a.png".into(), width: 100, height: 100, objects },
+            predictions,
+        }];
+        let matches = match_dataset(&images, &MatchParams::default());
+        let mut yaws: Vec<f64> = cut_pose_errors(&images, &matches).iter().map(|e| e.yaw_deg).collect();
+        yaws.sort_by(f64::total_cmp);
+        assert_eq!(yaws, vec![1.0, 4.0]);
+        let report = cut_pose_report(&images, &matches).unwrap();
+        assert_eq!((report.pairs, report.yaw_deg.mean), (2, 2.5));
     }
 
     #[test]

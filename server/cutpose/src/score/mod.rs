@@ -7,13 +7,20 @@
 //! - [`journal`] — the resumable JSON Lines journal and atomic writes.
 //! - [`outputs`] — CSV, labels, COCO predictions derived from the journal.
 //! - [`gt`] — ground truth (COCO, YOLO, Labelme) paired with the frames, for `--gt`.
+//! - [`plots`] — `plots/*.png` after `--gt`: precision–recall curves, cut-pose error
+//!   histograms.
+//! - [`annotate`] — `images/*.jpg` for `--save-images`, drawn during the run.
+//! - [`fonts`] — the font both draw their text with (or none).
 //!
 //! Decoding runs on one thread per core feeding a bounded queue; the pipeline takes up to
 //! `--batch` decoded frames at a time so each model runs once per batch.
 
+pub mod annotate;
+pub mod fonts;
 pub mod gt;
 pub mod journal;
 pub mod outputs;
+pub mod plots;
 pub mod source;
 
 use std::collections::HashSet;
@@ -83,6 +90,10 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         anyhow::bail!("no images found in {}", args.source);
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    if args.save_images || args.gt.is_some() {
+        fonts::init(args.font.as_deref());
+    }
+    let images_dir = args.save_images.then(|| args.out.join("images"));
     let journal_path = args.out.join("frames.jsonl");
     let (mut journal, done) = Journal::open(&journal_path)?;
     let done_keys: HashSet<String> = done.iter().map(|r| r.frame.clone()).collect();
@@ -153,6 +164,10 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
                     Ok(f) => {
                         let t = results.next().unwrap_or_default();
                         targets += t.len();
+                        // Before the journal line, so a journaled frame always has its image.
+                        if let Some(dir) = &images_dir {
+                            annotate::write_annotated(dir, &src.key, &f, &t)?;
+                        }
                         FrameRecord {
                             frame: src.key.clone(),
                             rgb: src.rgb.display().to_string(),
@@ -200,13 +215,21 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     let (_, mut records) = Journal::open(&journal_path)?;
     records.sort_by(|a, b| a.frame.cmp(&b.frame));
     write_outputs(&records, &args.out, args.save_txt)?;
+    if let Some(dir) = &images_dir {
+        let drawn = annotate::write_missing(dir, &records, &frames, &read_frame)?;
+        if drawn > 0 {
+            println!("drew {drawn} images of frames scored by an earlier run");
+        }
+    }
     if let Some(gt_path) = &args.gt {
         let kp_names = models.keypoints.map_or(&models.detector.keypoint_names, |k| &k.keypoint_names);
         let (images, classes) = gt::load(gt_path, &records, &models.detector.class_names, kp_names)?;
-        let report = cutpose_core::eval::evaluate(&images, &classes, kp_names, &Default::default())
+        let config = cutpose_core::eval::EvalConfig::default();
+        let report = cutpose_core::eval::evaluate(&images, &classes, kp_names, &config)
             .map_err(|e| anyhow::anyhow!("evaluation failed: {e}"))?;
         println!("{}", report.render_table());
         journal::write_atomic(&args.out.join("metrics.json"), &serde_json::to_vec_pretty(&report)?)?;
+        plots::write_score_plots(&args.out.join("plots"), &images, &report, &config)?;
     }
     let scored = todo.len();
     let elapsed = started.elapsed().as_secs_f64();
