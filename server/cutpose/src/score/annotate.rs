@@ -16,6 +16,7 @@
 //! Drawing runs on the pipeline thread: a few milliseconds a frame (mostly the JPEG
 //! encoding) next to tens of milliseconds of inference, so it is not worth a pool.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use ab_glyph::PxScale;
@@ -188,12 +189,13 @@ pub fn write_missing(
     sources: &[FrameSource],
     read: &dyn Fn(&FrameSource) -> Result<Frame, String>,
 ) -> anyhow::Result<usize> {
+    let by_key: HashMap<&str, &FrameSource> = sources.iter().map(|s| (s.key.as_str(), s)).collect();
     let mut drawn = 0;
     for r in records.iter().filter(|r| r.error.is_none()) {
         if image_path(dir, &r.frame).is_file() {
             continue;
         }
-        let Some(src) = sources.iter().find(|s| s.key == r.frame) else { continue };
+        let Some(src) = by_key.get(r.frame.as_str()) else { continue };
         match read(src) {
             Ok(frame) => {
                 write_annotated(dir, &r.frame, &frame, &r.targets)?;
