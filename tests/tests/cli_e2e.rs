@@ -181,3 +181,28 @@ fn score_is_resumable_and_skips_bad_files() {
     }
     assert!(!out.join("images/rgb/broken.jpg").exists());
 }
+
+#[test]
+fn score_runs_the_grape_pipeline() {
+    let src = temp_dir("score-grape");
+    let frame = root().join("examples/frame");
+    std::fs::copy(frame.join("rgb.png"), src.join("a.png")).expect("copy");
+    std::fs::copy(frame.join("depth.png"), src.join("a_depth.png")).expect("copy");
+    std::fs::copy(frame.join("camera.json"), src.join("camera.json")).expect("copy");
+    let out = temp_dir("score-grape-out");
+    let (code, stdout, err) = run(
+        &[
+            "score",
+            src.to_str().expect("utf-8"),
+            "--out",
+            out.to_str().expect("utf-8"),
+            "--pipeline",
+            "grape",
+        ],
+        &root(),
+    );
+    assert_eq!(code, 0, "{stdout}{err}");
+    let csv = std::fs::read_to_string(out.join("targets.csv")).expect("csv");
+    // The demo frame has no grape colours: the planted cluster box gets the grape-only fallback.
+    assert!(csv.lines().nth(1).is_some_and(|l| l.contains(",grape,") && l.contains("grape-only")), "{csv}");
+}

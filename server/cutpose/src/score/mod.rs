@@ -31,9 +31,13 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::Context;
+use cutpose_core::boxes::NmsParams;
 use cutpose_core::frame::Frame;
+use cutpose_core::grape::GrapeParams;
 use cutpose_core::pipeline::Timings;
+use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato_batch};
+use cutpose_core::target::Target;
 use cutpose_engine::OrtEngine;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
@@ -69,7 +73,52 @@ fn read_frame(src: &FrameSource) -> Result<Frame, String> {
     input::frame(rgb, depth, camera).map_err(|e| e.to_string())
 }
 
-/// The tomato models of the repository (the only batch pipeline wired so far besides grape).
+/// The pipeline a scoring run uses, with its models and parameters.
+enum Pipeline<'a> {
+    /// P1: all frames of a batch share one detector run and one keypoint run.
+    Tomato(TomatoModels<'a>, TomatoParams),
+    /// P2: frame by frame (one detector run, one segmentation run over all clusters).
+    Grape(GrapeModels<'a>, NmsParams, GrapeParams),
+}
+
+impl Pipeline<'_> {
+    fn run(
+        &self,
+        frames: &[&Frame],
+        engine: &OrtEngine,
+        timings: &mut Timings,
+    ) -> anyhow::Result<Vec<Vec<Target>>> {
+        let result = match self {
+            Pipeline::Tomato(models, params) => run_tomato_batch(frames, models, params, engine, timings),
+            Pipeline::Grape(models, nms, params) => {
+                frames.iter().map(|f| run_grape(f, models, *nms, params, None, engine, timings)).collect()
+            }
+        };
+        result.map_err(|e| anyhow::anyhow!("pipeline failed: {e}"))
+    }
+
+    /// Class names and keypoint names of the predictions.
+    fn names(&self) -> (&[String], &[String]) {
+        match self {
+            Pipeline::Tomato(m, _) => (
+                &m.detector.class_names,
+                m.keypoints.map_or(&m.detector.keypoint_names, |k| &k.keypoint_names),
+            ),
+            Pipeline::Grape(m, _, _) => (&m.detector.class_names, &[]),
+        }
+    }
+}
+
+/// The grape models of the repository.
+fn grape_models(catalog: &Catalog) -> anyhow::Result<GrapeModels<'_>> {
+    let (det, seg) =
+        catalog.pipelines.grape.as_ref().context("the repository configures no [pipelines.grape]")?;
+    let detector = catalog.specs.get(det).with_context(|| format!("no model '{det}'"))?;
+    let segmenter = catalog.specs.get(seg).with_context(|| format!("no model '{seg}'"))?;
+    Ok(GrapeModels { detector, segmenter })
+}
+
+/// The tomato models of the repository.
 fn tomato_models<'a>(catalog: &'a Catalog) -> anyhow::Result<TomatoModels<'a>> {
     let (det, kp) =
         catalog.pipelines.tomato.as_ref().context("the repository configures no [pipelines.tomato]")?;
@@ -104,14 +153,25 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         .with_context(|| format!("loading model repository {}", args.models.display()))?;
     engine.warm_up().context("warming up the models")?;
     let catalog = crate::serve::catalog(&engine);
-    if args.pipeline != "tomato" {
-        anyhow::bail!("--pipeline must be 'tomato' (got '{}')", args.pipeline);
-    }
-    let models = tomato_models(&catalog)?;
-    let mut params = TomatoParams::for_models(&models);
-    if let Some(c) = args.conf {
-        params.nms.conf = c;
-    }
+    let pipeline = match args.pipeline.as_str() {
+        "tomato" => {
+            let models = tomato_models(&catalog)?;
+            let mut params = TomatoParams::for_models(&models);
+            if let Some(c) = args.conf {
+                params.nms.conf = c;
+            }
+            Pipeline::Tomato(models, params)
+        }
+        "grape" => {
+            let models = grape_models(&catalog)?;
+            let mut nms = models.detector.nms;
+            if let Some(c) = args.conf {
+                nms.conf = c;
+            }
+            Pipeline::Grape(models, nms, GrapeParams::default())
+        }
+        other => anyhow::bail!("--pipeline must be 'tomato' or 'grape' (got '{other}')"),
+    };
 
     let bar = ProgressBar::with_draw_target(
         Some(frames.len() as u64),
@@ -152,13 +212,9 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         let mut pending: Vec<Decoded> = Vec::with_capacity(batch);
         let mut flush = |pending: &mut Vec<Decoded>| -> anyhow::Result<()> {
             let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
-            let mut results = if ok.is_empty() {
-                Vec::new()
-            } else {
-                run_tomato_batch(&ok, &models, &params, &engine, &mut timings)
-                    .map_err(|e| anyhow::anyhow!("pipeline failed: {e}"))?
-            }
-            .into_iter();
+            let mut results =
+                if ok.is_empty() { Vec::new() } else { pipeline.run(&ok, &engine, &mut timings)? }
+                    .into_iter();
             for (src, frame) in pending.drain(..) {
                 let record = match frame {
                     Ok(f) => {
@@ -222,8 +278,8 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         }
     }
     if let Some(gt_path) = &args.gt {
-        let kp_names = models.keypoints.map_or(&models.detector.keypoint_names, |k| &k.keypoint_names);
-        let (images, classes) = gt::load(gt_path, &records, &models.detector.class_names, kp_names)?;
+        let (class_names, kp_names) = pipeline.names();
+        let (images, classes) = gt::load(gt_path, &records, class_names, kp_names)?;
         let config = cutpose_core::eval::EvalConfig::default();
         let report = cutpose_core::eval::evaluate(&images, &classes, kp_names, &config)
             .map_err(|e| anyhow::anyhow!("evaluation failed: {e}"))?;
