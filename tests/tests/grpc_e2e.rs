@@ -90,6 +90,15 @@ async fn grpc_matches_http_and_streams_in_order() {
     assert_eq!(client.detect_cut_poses(bad).await.expect_err("nan").code(), Code::InvalidArgument);
     assert!(client.detect_cut_poses(request(&rgb, &depth, None)).await.is_ok());
 
+    let url = format!("{}/metrics", server.http);
+    let metrics = tokio::task::spawn_blocking(move || reqwest::blocking::get(url).and_then(|r| r.text()))
+        .await
+        .expect("metrics task")
+        .expect("metrics");
+    let route = "route=\"grpc:/cutpose.v1.CutPoseService/DetectCutPoses\"";
+    assert!(metrics.contains(&format!("cutpose_requests_total{{{route},status=\"OK\"}} 2")), "{metrics}");
+    assert!(metrics.contains(&format!("cutpose_requests_total{{{route},status=\"INVALID_ARGUMENT\"}} 2")));
+
     let channel = tonic::transport::Channel::from_shared(server.grpc.clone())
         .expect("url")
         .connect()

@@ -5,6 +5,23 @@ use prometheus::{
     Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
 };
 
+/// gRPC status codes pre-registered for every gRPC method.
+const GRPC_CODES: [&str; 7] =
+    ["OK", "INVALID_ARGUMENT", "NOT_FOUND", "RESOURCE_EXHAUSTED", "UNAVAILABLE", "INTERNAL", "UNKNOWN"];
+
+/// The upper-case name of a gRPC status code, as the label value.
+fn grpc_code_name(code: tonic::Code) -> &'static str {
+    match code {
+        tonic::Code::Ok => "OK",
+        tonic::Code::InvalidArgument => "INVALID_ARGUMENT",
+        tonic::Code::NotFound => "NOT_FOUND",
+        tonic::Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
+        tonic::Code::Unavailable => "UNAVAILABLE",
+        tonic::Code::Internal => "INTERNAL",
+        _ => "UNKNOWN",
+    }
+}
+
 /// Statuses pre-registered for every route.
 const STATUSES: [&str; 9] = ["200", "400", "404", "413", "415", "422", "429", "500", "503"];
 
@@ -69,6 +86,20 @@ impl Metrics {
             stage_seconds.with_label_values(&[stage]);
         }
         Ok(Self { registry, requests, stage_seconds, in_flight, queue_depth, engine_runs, engine_rows })
+    }
+
+    /// Pre-registers gRPC methods with the gRPC status codes they answer.
+    pub fn register_grpc(&self, methods: &[&str]) {
+        for m in methods {
+            for code in GRPC_CODES {
+                self.requests.with_label_values(&[*m, code]);
+            }
+        }
+    }
+
+    /// Counts one gRPC call by method and status code name.
+    pub fn count_grpc(&self, method: &str, code: tonic::Code) {
+        self.requests.with_label_values(&[method, grpc_code_name(code)]).inc();
     }
 
     /// Registers the per-model series (inference stage, queue depth, batch size).

@@ -97,6 +97,7 @@ pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<()
     tracing::info!(http = %http_listener.local_addr()?, grpc = %grpc_listener.local_addr()?, "listening");
 
     let metrics = Metrics::new(&http::ROUTES).context("registering metrics")?;
+    metrics.register_grpc(&[crate::grpc::cutpose_v1::DETECT_METHOD]);
     let config = ServiceConfig {
         max_in_flight: args.max_in_flight.max(1),
         request_timeout: Duration::from_secs_f64(args.request_timeout_s.max(0.001)),

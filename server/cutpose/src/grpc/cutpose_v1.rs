@@ -7,6 +7,9 @@ use super::pb::cutpose as pb;
 use super::{convert, stream};
 use crate::service::Service;
 
+/// The `route` label of unary gRPC cut-pose calls in `cutpose_requests_total`.
+pub const DETECT_METHOD: &str = "grpc:/cutpose.v1.CutPoseService/DetectCutPoses";
+
 /// The `cutpose.v1.CutPoseService` implementation over a [`Service`].
 #[derive(Clone)]
 pub struct CutPoseApi {
@@ -27,9 +30,15 @@ impl pb::cut_pose_service_server::CutPoseService for CutPoseApi {
         &self,
         request: Request<pb::FrameRequest>,
     ) -> Result<Response<pb::CutPoseResponse>, Status> {
-        let request = convert::frame_request(request.into_inner())?;
-        let response = self.service.cut_poses(request).await?;
-        Ok(Response::new(convert::response(&response)))
+        let result = async {
+            let request = convert::frame_request(request.into_inner())?;
+            let response = self.service.cut_poses(request).await?;
+            Ok(Response::new(convert::response(&response)))
+        }
+        .await;
+        let code = result.as_ref().map_or_else(Status::code, |_| tonic::Code::Ok);
+        self.service.metrics().count_grpc(DETECT_METHOD, code);
+        result
     }
 
     type StreamCutPosesStream = stream::ResultStream;
