@@ -13,6 +13,7 @@
 //! - [`preprocess`] — Ultralytics letterbox, mmdeploy resize, RTMPose crop affine.
 //! - [`decode`] — raw model outputs → detections, masks, keypoints.
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
+//! - [`fusion`] — depth fusion: keypoints → robust 3D pedicel (sphere + line fits).
 //! - [`frame`], [`target`] — what pipelines take and return.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
@@ -23,6 +24,7 @@ pub mod depth;
 pub mod engine;
 pub mod formats;
 pub mod frame;
+pub mod fusion;
 pub mod pose;
 pub mod pyliteral;
 pub mod target;

@@ -1,0 +1,398 @@
+//! The ray-anchored stem fit: a polyline whose vertices lie on given pixel rays (calyx,
+//! abscission, branch point), fitted to the depth pixels of thin bands along its 2D
+//! segments.
+//!
+//! Constraining the vertices to their rays keeps each 3D segment in the plane through the
+//! camera centre that holds its two keypoint rays (the 2D keypoints fix the image
+//! direction), leaving one unknown per vertex: its inverse depth `w = 1/z`. For any 3D line
+//! `1/z` is affine along its image, so a pixel whose foot lies at fraction `λ` of a segment
+//! observes `1/z_axis = (1 − λ)·w_from + λ·w_to` — linear least squares. The pixel sees the
+//! stem's surface, not its axis: `z_axis = z + √(r² − x²)/sin θ · ẑ·ρ̂`, with `x` the
+//! pixel's lateral distance from the axis, `θ` the angle between the pixel ray `ρ̂` and the
+//! stem. Robustness: RANSAC per band for the start, then Tukey-weighted least squares;
+//! pixels that the fruit's surface explains better than the stem are left out.
+
+use nalgebra::{Matrix3, Vector3};
+use rand::RngExt;
+use rand_pcg::Pcg64;
+
+use super::pixels::BandPixel;
+
+/// Indices of the vertices: calyx, abscission, branch point.
+pub(crate) const CALYX: usize = 0;
+/// See [`CALYX`].
+pub(crate) const ABSCISSION: usize = 1;
+/// See [`CALYX`].
+pub(crate) const BRANCH: usize = 2;
+
+/// One band of pixels along the segment between two vertices.
+pub(crate) struct Band<'a> {
+    /// The pixels, `λ = 0` at `ends[0]`.
+    pub pixels: &'a [BandPixel],
+    /// The vertices at `λ = 0` and `λ = 1`.
+    pub ends: [usize; 2],
+    /// Stem radius for the surface-to-axis correction, metres.
+    pub radius_m: f64,
+    /// Pixels on the fruit cannot show this stem (its calyx end is hidden behind the fruit).
+    pub occluded_by_fruit: bool,
+}
+
+/// A Gaussian prior on one vertex's inverse depth.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Prior {
+    /// Vertex index.
+    pub vertex: usize,
+    /// Inverse depth, 1/m.
+    pub w: f64,
+    /// One-sigma, 1/m.
+    pub sigma_w: f64,
+}
+
+/// Depth noise model: `σ(z) = max(frac · z, floor)`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Noise {
+    /// Relative noise.
+    pub frac: f64,
+    /// Floor, metres.
+    pub floor_m: f64,
+}
+
+impl Noise {
+    fn sigma_m(&self, z: f64) -> f64 {
+        (self.frac * z).max(self.floor_m)
+    }
+}
+
+/// The fitted polyline.
+#[derive(Debug, Clone)]
+pub(crate) struct AnchoredFit {
+    /// Inverse depths of the vertices, 1/m (an unused vertex keeps its start value).
+    pub w: [f64; 3],
+    /// Covariance of `w`, already inflated when the residuals exceed the noise model.
+    pub covariance: Matrix3<f64>,
+    /// Inlier pixels per band.
+    pub inliers: Vec<usize>,
+    /// Bounded robust cost of all band pixels and priors (for comparing hypotheses).
+    pub cost: f64,
+}
+
+/// What the fit needs besides the bands.
+pub(crate) struct Setup<'a> {
+    /// Pixel rays (`z = 1`) of the vertices.
+    pub rays: [Vector3<f64>; 3],
+    /// Priors.
+    pub priors: &'a [Prior],
+    /// Noise model.
+    pub noise: Noise,
+    /// Mean focal length, pixels.
+    pub focal_px: f64,
+    /// Tukey constant, sigmas.
+    pub tukey_c: f64,
+    /// RANSAC iterations per band.
+    pub ransac_iterations: usize,
+}
+
+/// Per-pixel observation in inverse depth.
+#[derive(Clone, Copy)]
+struct Obs {
+    lambda: f64,
+    y: f64,
+    sigma: f64,
+}
+
+/// Fits the vertices' inverse depths; `None` when the bands and priors cannot fix them.
+pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg64) -> Option<AnchoredFit> {
+    let mut used = [false; 3];
+    for b in bands {
+        used[b.ends[0]] = true;
+        used[b.ends[1]] = true;
+    }
+    // Start: RANSAC per band on axis depths corrected for a stem seen side-on.
+    let mut starts: Vec<Option<(f64, f64)>> = Vec::with_capacity(bands.len());
+    for band in bands {
+        let obs: Vec<Obs> = band
+            .pixels
+            .iter()
+            .filter(|p| !(band.occluded_by_fruit && p.fruit_z_m.is_some()))
+            .map(|p| observe(p, band.radius_m * std::f64::consts::FRAC_PI_4, &setup.noise))
+            .collect();
+        let anchor = setup.priors.iter().find(|p| p.vertex == band.ends[0]).map(|p| (p.w, p.sigma_w));
+        starts.push(ransac_band(&obs, anchor, setup.ransac_iterations, setup.tukey_c, rng));
+    }
+    let prior_of = |v: usize| setup.priors.iter().find(|p| p.vertex == v).map(|p| p.w);
+    // One start per band that found a line: its own ends from it, the other vertices from
+    // the other bands, then the priors.
+    let mut best: Option<([f64; 3], f64)> = None;
+    for (band, start) in bands.iter().zip(&starts) {
+        let Some((y0, y1)) = *start else { continue };
+        let mut c = [f64::NAN; 3];
+        c[band.ends[0]] = y0;
+        c[band.ends[1]] = y1;
+        for (other, s) in bands.iter().zip(&starts) {
+            if let Some((o0, o1)) = *s {
+                for (v, y) in [(other.ends[0], o0), (other.ends[1], o1)] {
+                    if c[v].is_nan() {
+                        c[v] = y;
+                    }
+                }
+            }
+        }
+        for (v, cv) in c.iter_mut().enumerate() {
+            if cv.is_nan() {
+                *cv = prior_of(v).unwrap_or(f64::NAN);
+            }
+        }
+        let any = c.iter().copied().find(|w| w.is_finite()).unwrap_or(f64::NAN);
+        for cv in &mut c {
+            if cv.is_nan() {
+                *cv = any;
+            }
+        }
+        if c.iter().any(|w| !w.is_finite() || *w <= 0.0) {
+            continue;
+        }
+        let cost = evaluate(bands, setup, &c).cost;
+        if best.as_ref().is_none_or(|b| cost < b.1) {
+            best = Some((c, cost));
+        }
+    }
+    let (mut w, _) = best?;
+
+    let c = setup.tukey_c;
+    let mut covariance = Matrix3::identity();
+    for _ in 0..20 {
+        let eval = evaluate(bands, setup, &w);
+        let mut h = Matrix3::zeros();
+        let mut g = Vector3::zeros();
+        let (mut wsum, mut chi2) = (0.0, 0.0);
+        for (band, obs) in bands.iter().zip(&eval.obs) {
+            let [i, j] = band.ends;
+            for &(o, r_norm, on_line) in obs {
+                if !on_line || r_norm.abs() >= c {
+                    continue;
+                }
+                let u = r_norm / c;
+                let tw = (1.0 - u * u).powi(2);
+                let weight = tw / (o.sigma * o.sigma);
+                let (a0, a1) = (1.0 - o.lambda, o.lambda);
+                h[(i, i)] += weight * a0 * a0;
+                h[(i, j)] += weight * a0 * a1;
+                h[(j, i)] += weight * a0 * a1;
+                h[(j, j)] += weight * a1 * a1;
+                g[i] += weight * a0 * o.y;
+                g[j] += weight * a1 * o.y;
+                wsum += tw;
+                chi2 += tw * r_norm * r_norm;
+            }
+        }
+        for p in setup.priors {
+            let weight = 1.0 / (p.sigma_w * p.sigma_w);
+            h[(p.vertex, p.vertex)] += weight;
+            g[p.vertex] += weight * p.w;
+        }
+        for v in 0..3 {
+            if !used[v] {
+                h[(v, v)] += 1.0;
+                g[v] += w[v];
+            }
+        }
+        let free = used.iter().filter(|u| **u).count() as f64;
+        let inverse = h.try_inverse()?;
+        let next: Vector3<f64> = inverse * g;
+        if next.iter().any(|x| !x.is_finite() || *x <= 0.0) {
+            return None;
+        }
+        let scale = if wsum > free + 3.0 { (chi2 / (wsum - free)).max(1.0) } else { 1.0 };
+        covariance = inverse * scale;
+        for v in 0..3 {
+            if !used[v] {
+                covariance[(v, v)] = 0.0;
+            }
+        }
+        let change = (0..3).map(|v| ((next[v] - w[v]) / w[v]).abs()).fold(0.0, f64::max);
+        w = [next[0], next[1], next[2]];
+        if change < 1e-7 {
+            break;
+        }
+    }
+    let eval = evaluate(bands, setup, &w);
+    let inliers =
+        eval.obs.iter().map(|o| o.iter().filter(|(_, r, on)| *on && r.abs() < 3.0).count()).collect();
+    Some(AnchoredFit { w, covariance, inliers, cost: eval.cost })
+}
+
+/// Residuals of all bands at `w`: per pixel the observation, the normalised residual to
+/// the stem and whether the stem (rather than the fruit) explains it.
+struct Evaluation {
+    obs: Vec<Vec<(Obs, f64, bool)>>,
+    cost: f64,
+}
+
+fn evaluate(bands: &[Band<'_>], setup: &Setup<'_>, w: &[f64; 3]) -> Evaluation {
+    let c2 = setup.tukey_c * setup.tukey_c;
+    let mut cost = 0.0;
+    let mut all = Vec::with_capacity(bands.len());
+    for band in bands {
+        let [i, j] = band.ends;
+        let from = setup.rays[i] / w[i];
+        let to = setup.rays[j] / w[j];
+        let axis = (to - from).try_normalize(1e-12).unwrap_or_else(Vector3::y);
+        let mut out = Vec::with_capacity(band.pixels.len());
+        for p in band.pixels {
+            let off = surface_offset_m(p, band.radius_m, &axis, setup.focal_px);
+            let o = observe(p, off, &setup.noise);
+            let predicted = (1.0 - o.lambda) * w[i] + o.lambda * w[j];
+            let r_line = (o.y - predicted) / o.sigma;
+            let r_fruit = p.fruit_z_m.map(|zf| (p.z_m - zf) / setup.noise.sigma_m(p.z_m));
+            let (r_eff, on_line) = match r_fruit {
+                Some(rf) if band.occluded_by_fruit => (rf, false),
+                Some(rf) if rf.abs() < r_line.abs() => (rf, false),
+                _ => (r_line, true),
+            };
+            cost += (r_eff * r_eff).min(c2);
+            out.push((o, r_line, on_line));
+        }
+        all.push(out);
+    }
+    for p in setup.priors {
+        cost += ((w[p.vertex] - p.w) / p.sigma_w).powi(2);
+    }
+    Evaluation { obs: all, cost }
+}
+
+/// Depth from the stem's visible surface to its axis along the pixel's ray, metres.
+fn surface_offset_m(p: &BandPixel, radius_m: f64, axis: &Vector3<f64>, focal_px: f64) -> f64 {
+    let lateral_m = p.perp_px.abs() * p.z_m / focal_px;
+    if lateral_m >= radius_m {
+        return 0.0;
+    }
+    let ray_norm = p.ray.norm();
+    let sin_theta = (p.ray / ray_norm).cross(axis).norm().max(0.3);
+    (radius_m * radius_m - lateral_m * lateral_m).sqrt() / sin_theta / ray_norm
+}
+
+fn observe(p: &BandPixel, offset_m: f64, noise: &Noise) -> Obs {
+    let z_axis = p.z_m + offset_m;
+    Obs { lambda: p.lambda, y: 1.0 / z_axis, sigma: noise.sigma_m(p.z_m) / (z_axis * z_axis) }
+}
+
+/// MSAC line `y(λ) = y0 + (y1 − y0)·λ` through the observations; with an `anchor` (a prior
+/// on `y0`) half the hypotheses pass through it. Returns `(y0, y1)`.
+fn ransac_band(
+    obs: &[Obs],
+    anchor: Option<(f64, f64)>,
+    iterations: usize,
+    tukey_c: f64,
+    rng: &mut Pcg64,
+) -> Option<(f64, f64)> {
+    let c2 = tukey_c * tukey_c;
+    let cost_of = |y0: f64, y1: f64| {
+        let mut cost: f64 =
+            obs.iter().map(|o| ((o.y - (y0 + (y1 - y0) * o.lambda)) / o.sigma).powi(2).min(c2)).sum();
+        if let Some((a, s)) = anchor {
+            cost += ((y0 - a) / s).powi(2).min(c2);
+        }
+        cost
+    };
+    let mut best: Option<(f64, f64, f64)> = None;
+    let mut consider = |y0: f64, y1: f64| {
+        if !y0.is_finite() || !y1.is_finite() || y0 <= 0.0 || y1 <= 0.0 {
+            return;
+        }
+        let cost = cost_of(y0, y1);
+        if best.as_ref().is_none_or(|b| cost < b.2) {
+            best = Some((y0, y1, cost));
+        }
+    };
+    match obs.len() {
+        0 => return None,
+        1 => {
+            let o = obs[0];
+            match anchor {
+                Some((a, _)) if o.lambda > 0.05 => consider(a, a + (o.y - a) / o.lambda),
+                _ => consider(o.y, o.y),
+            }
+        }
+        n => {
+            for k in 0..iterations.max(1) {
+                let p = obs[rng.random_range(0..n)];
+                if let (Some((a, _)), true) = (anchor, k % 2 == 0) {
+                    if p.lambda > 0.1 {
+                        consider(a, a + (p.y - a) / p.lambda);
+                    }
+                    continue;
+                }
+                let q = obs[rng.random_range(0..n)];
+                let dl = q.lambda - p.lambda;
+                if dl.abs() < 0.1 {
+                    // Too close along the segment for a slope: a level line through both.
+                    consider(0.5 * (p.y + q.y), 0.5 * (p.y + q.y));
+                    continue;
+                }
+                let slope = (q.y - p.y) / dl;
+                consider(p.y - slope * p.lambda, p.y + slope * (1.0 - p.lambda));
+            }
+        }
+    }
+    best.map(|(y0, y1, _)| (y0, y1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn pixel(lambda: f64, z: f64) -> BandPixel {
+        BandPixel {
+            lambda,
+            perp_px: 0.0,
+            z_m: z,
+            ray: Vector3::new(0.0, -0.1 * lambda, 1.0),
+            fruit_z_m: None,
+        }
+    }
+
+    #[test]
+    fn anchored_fit_recovers_inverse_depth_line_and_rejects_outliers() {
+        // Axis depth from 0.50 (λ = 0) to 0.48 (λ = 1): 1/z is affine in λ.
+        let (w0, w1) = (1.0 / 0.50, 1.0 / 0.48);
+        let mut pixels: Vec<BandPixel> =
+            (0..40).map(|k| k as f64 / 39.0).map(|l| pixel(l, 1.0 / ((1.0 - l) * w0 + l * w1))).collect();
+        for k in 0..10 {
+            pixels.push(pixel(k as f64 / 10.0, 0.9)); // background
+        }
+        let bands =
+            [Band { pixels: &pixels, ends: [CALYX, ABSCISSION], radius_m: 0.0, occluded_by_fruit: false }];
+        let setup = Setup {
+            rays: [Vector3::z(), Vector3::new(0.0, -0.1, 1.0), Vector3::z()],
+            priors: &[],
+            noise: Noise { frac: 0.0, floor_m: 0.0005 },
+            focal_px: 600.0,
+            tukey_c: 4.685,
+            ransac_iterations: 64,
+        };
+        let fit = fit_anchored(&bands, &setup, &mut Pcg64::seed_from_u64(1)).expect("fit");
+        assert!((fit.w[CALYX] - w0).abs() < 1e-9 && (fit.w[ABSCISSION] - w1).abs() < 1e-9, "{:?}", fit.w);
+        assert_eq!(fit.inliers, vec![40]);
+        // A strong prior pulls the calyx end, the pixels keep the rest.
+        let priors = [Prior { vertex: CALYX, w: w0, sigma_w: 1e-6 }];
+        let pinned = fit_anchored(&bands, &Setup { priors: &priors, ..setup }, &mut Pcg64::seed_from_u64(1))
+            .expect("fit");
+        assert!((pinned.w[CALYX] - w0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn anchored_fit_needs_some_evidence() {
+        let bands =
+            [Band { pixels: &[], ends: [CALYX, ABSCISSION], radius_m: 0.0, occluded_by_fruit: false }];
+        let setup = Setup {
+            rays: [Vector3::z(); 3],
+            priors: &[],
+            noise: Noise { frac: 0.01, floor_m: 0.0005 },
+            focal_px: 600.0,
+            tukey_c: 4.685,
+            ransac_iterations: 8,
+        };
+        assert!(fit_anchored(&bands, &setup, &mut Pcg64::seed_from_u64(1)).is_none());
+    }
+}

@@ -1,0 +1,434 @@
+//! The `fit` fusion of pipeline P1: fruit sphere + ray-anchored pedicel and peduncle fit,
+//! one fit per calyx hypothesis, the most plausible one kept with an honest uncertainty.
+//!
+//! # Visible or hidden calyx
+//! The depth seen at the calyx pixel is the fruit's front surface whether the calyx is on
+//! the near side (visible) or the far side (hidden): it cannot decide alone. What decides:
+//! - **the pedicel must leave the fruit outwards**: a calyx hypothesis whose fitted pedicel
+//!   makes more than `max_calyx_angle_deg` with the sphere's outward normal at the calyx
+//!   would run through the fruit, and is dropped;
+//! - **the pixels**: each hypothesis' robust cost over the band pixels (a pixel on the fruit
+//!   may be explained by the fruit's surface instead of the stem; under the hidden
+//!   hypothesis it must be, since the fruit hides the pedicel there);
+//! - **the keypoint's score**: a low calyx score (< `hidden_score_threshold`) makes hidden
+//!   the more likely prior.
+//!
+//! The hypotheses' probabilities also widen the reported uncertainty by their spread.
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+
+use super::anchored::{ABSCISSION, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored};
+use super::pixels::{BandPixel, Segment2, fruit_points, gather_band};
+use super::sample::sample_keypoint;
+use super::sphere::{RayPrior, SphereFit, fit_sphere_robust};
+use super::{
+    FusedPedicel, FusionDiagnostics, FusionError, FusionParams, METHOD_FIT, PedicelObservation, usable,
+};
+use crate::camera::CameraIntrinsics;
+use crate::depth::DepthImage;
+
+/// Where the calyx is taken to lie on its ray.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum CalyxHypothesis {
+    /// On the sphere's near intersection.
+    Visible,
+    /// On the sphere's far intersection, behind the fruit.
+    Hidden,
+    /// The ray grazes past the sphere: at its closest approach.
+    Rim,
+    /// No sphere: from the pixels, with a weak prior from the sampled depth.
+    Free,
+}
+
+/// One hypothesis, fitted.
+struct Candidate {
+    hypothesis: CalyxHypothesis,
+    fit: AnchoredFit,
+    calyx: Point3<f64>,
+    abscission: Point3<f64>,
+    branch: Point3<f64>,
+    direction: Vector3<f64>,
+    outward: Option<f64>,
+}
+
+/// The `fit` fusion of one target; errors when the depth cannot support it.
+pub(crate) fn fit_pedicel(
+    depth: &DepthImage,
+    camera: &CameraIntrinsics,
+    obs: &PedicelObservation,
+    params: &FusionParams,
+) -> Result<FusedPedicel, FusionError> {
+    let pedicel = Segment2::new(obs.calyx_uv, obs.abscission_uv)
+        .ok_or(FusionError::Degenerate("abscission and calyx keypoints are less than a pixel apart"))?;
+    let branch_uv = usable(depth, obs.branch_uv);
+    let peduncle = branch_uv.and_then(|b| Segment2::new(obs.abscission_uv, b));
+    let focal_px = 0.5 * (camera.fx + camera.fy);
+    let ray = |[u, v]: [f64; 2]| Vector3::new((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0);
+    let rays = [
+        ray(obs.calyx_uv),
+        ray(obs.abscission_uv),
+        branch_uv.map(ray).unwrap_or_else(|| ray(obs.abscission_uv)),
+    ];
+    let mut reasons: Vec<String> = Vec::new();
+
+    // 1. The fruit.
+    let stems: Vec<Segment2> = std::iter::once(pedicel).chain(peduncle).collect();
+    let fruit_pts = fruit_points(depth, camera, obs, &stems, params);
+    let center_prior =
+        usable(depth, obs.fruit_center_uv).filter(|_| params.fruit_center_sigma_px.is_finite()).map(|uv| {
+            RayPrior { ray: camera.ray(uv[0], uv[1]), sigma_rad: params.fruit_center_sigma_px / focal_px }
+        });
+    let sphere_fit = (fruit_pts.len() >= params.fruit_min_points)
+        .then(|| fit_sphere_robust(&fruit_pts, &params.fruit, center_prior.as_ref()))
+        .flatten();
+    if let (Some(fit), Some(uv)) = (&sphere_fit, usable(depth, obs.fruit_center_uv))
+        && let Some((u, v)) = camera.project(&fit.sphere.center)
+    {
+        let off_px = (u - uv[0]).hypot(v - uv[1]);
+        let radius_px = focal_px * fit.sphere.radius_m / fit.sphere.center.z.max(1e-6);
+        if off_px > (0.5 * radius_px).max(10.0) {
+            reasons.push(format!("fruit sphere centre lies {off_px:.0} px from the fruit-centre keypoint"));
+        }
+    }
+
+    // 2. The noise, measured on the fruit as a fraction of depth.
+    let noise_frac = sphere_fit.as_ref().and_then(|fit| {
+        let mut res: Vec<f64> = fruit_pts
+            .iter()
+            .filter_map(|p| {
+                let (near, _) = fit.sphere.ray_intersections(&(p.coords / p.z))?;
+                Some((p.z - near).abs())
+            })
+            .collect();
+        if res.len() < 10 {
+            return None;
+        }
+        let mid = res.len() / 2;
+        let mad = *res.select_nth_unstable_by(mid, f64::total_cmp).1;
+        Some(1.4826 * mad / fit.sphere.center.z)
+    });
+    let noise = Noise {
+        frac: noise_frac.unwrap_or(params.assumed_depth_noise_frac),
+        floor_m: params.min_depth_sigma_m,
+    };
+
+    // 3. The depth gate around the target, and the fallback calyx depth without a fruit.
+    let sampled_calyx = sample_keypoint(depth, camera, obs.calyx_uv, &params.sampling, None);
+    let gate = match &sphere_fit {
+        Some(fit) => {
+            let s = fit.sphere;
+            (
+                s.center.z - s.radius_m - params.foreground_ahead_m,
+                s.center.z + s.radius_m + params.background_behind_m,
+            )
+        }
+        None => {
+            let sampled_abscission =
+                sample_keypoint(depth, camera, obs.abscission_uv, &params.sampling, None);
+            let zs: Vec<f64> =
+                [sampled_calyx, sampled_abscission].iter().flatten().map(|s| s.point.z).collect();
+            if zs.is_empty() {
+                return Err(FusionError::NoDepth { keypoint: "calyx" });
+            }
+            let lo = zs.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = zs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (lo - params.foreground_ahead_m, hi + params.background_behind_m)
+        }
+    };
+    let gate = (gate.0.max(f64::from(params.sampling.min_m)), gate.1.min(f64::from(params.sampling.max_m)));
+
+    // 4. The stem bands.
+    let half = params.band_half_width_px;
+    let mut pedicel_px = gather_band(depth, camera, &pedicel, half, gate, peduncle.as_ref());
+    let mut peduncle_px =
+        peduncle.map(|s| gather_band(depth, camera, &s, half, gate, Some(&pedicel))).unwrap_or_default();
+    if let Some(fit) = &sphere_fit {
+        for p in pedicel_px.iter_mut().chain(peduncle_px.iter_mut()) {
+            p.fruit_z_m = fit.sphere.ray_intersections(&p.ray).map(|(near, _)| near);
+        }
+    }
+    let pedicel_radius_m = stem_radius_m(&pedicel_px, focal_px, params.default_stem_radius_m);
+    let peduncle_radius_m = stem_radius_m(&peduncle_px, focal_px, params.default_stem_radius_m);
+
+    // 5. One fit per calyx hypothesis.
+    let hypotheses: Vec<(CalyxHypothesis, Option<Prior>)> = match &sphere_fit {
+        Some(fit) => calyx_priors(fit, &rays[CALYX], params.calyx_model_sigma_m),
+        None => {
+            let prior = sampled_calyx.map(|s| Prior {
+                vertex: CALYX,
+                w: 1.0 / s.point.z,
+                sigma_w: 0.02 / s.point.z.powi(2),
+            });
+            vec![(CalyxHypothesis::Free, prior)]
+        }
+    };
+    let mut candidates: Vec<Candidate> = Vec::new();
+    for (hypothesis, prior) in hypotheses {
+        let mut bands = vec![Band {
+            pixels: &pedicel_px,
+            ends: [CALYX, ABSCISSION],
+            radius_m: pedicel_radius_m,
+            occluded_by_fruit: hypothesis == CalyxHypothesis::Hidden,
+        }];
+        if peduncle.is_some() {
+            bands.push(Band {
+                pixels: &peduncle_px,
+                ends: [ABSCISSION, BRANCH],
+                radius_m: peduncle_radius_m,
+                occluded_by_fruit: false,
+            });
+        }
+        let priors: Vec<Prior> = prior.into_iter().collect();
+        let setup = Setup {
+            rays,
+            priors: &priors,
+            noise,
+            focal_px,
+            tukey_c: params.tukey_c,
+            ransac_iterations: params.ransac_iterations,
+        };
+        let mut rng = Pcg64::seed_from_u64(params.seed);
+        let Some(fit) = fit_anchored(&bands, &setup, &mut rng) else { continue };
+        // A vertex without evidence (no pixels on its band) is not fixed by the fit.
+        let pedicel_support = fit.inliers.first().copied().unwrap_or(0);
+        let peduncle_support = fit.inliers.get(1).copied().unwrap_or(0);
+        if pedicel_support == 0 && peduncle_support == 0 {
+            continue;
+        }
+        let [c, a, b] = [0, 1, 2].map(|v| Point3::from(rays[v] / fit.w[v]));
+        let Some(direction) = (a - c).try_normalize(1e-9) else { continue };
+        let outward = sphere_fit.as_ref().map(|s| direction.dot(&s.sphere.normal_at(&c)));
+        candidates.push(Candidate {
+            hypothesis,
+            fit,
+            calyx: c,
+            abscission: a,
+            branch: b,
+            direction,
+            outward,
+        });
+    }
+    if candidates.is_empty() {
+        return Err(FusionError::TooFewPoints {
+            what: "pedicel and peduncle",
+            found: pedicel_px.len() + peduncle_px.len(),
+            needed: 2,
+        });
+    }
+
+    // 6. The most plausible hypothesis.
+    let min_outward = params.max_calyx_angle_deg.to_radians().cos();
+    let all_infeasible = candidates.iter().all(|c| c.outward.is_some_and(|o| o < min_outward));
+    if all_infeasible {
+        reasons.push("the pedicel would run into the fruit under every calyx hypothesis".to_string());
+    }
+    let hidden_prior = if obs.scores[2] < params.hidden_score_threshold { 0.75 } else { 0.5 };
+    let log_weight = |c: &Candidate| {
+        let prior: f64 = match c.hypothesis {
+            CalyxHypothesis::Hidden => hidden_prior,
+            CalyxHypothesis::Visible => 1.0 - hidden_prior,
+            _ => 1.0,
+        };
+        let feasible = all_infeasible || c.outward.is_none_or(|o| o >= min_outward);
+        if feasible { -0.5 * c.fit.cost + prior.ln() } else { f64::NEG_INFINITY }
+    };
+    let logs: Vec<f64> = candidates.iter().map(log_weight).collect();
+    let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut probs: Vec<f64> =
+        logs.iter().map(|l| if top.is_finite() { (l - top).exp() } else { 1.0 }).collect();
+    if all_infeasible {
+        // Least implausible: the one that points out of the fruit the most.
+        for (p, c) in probs.iter_mut().zip(&candidates) {
+            *p = if c.outward == candidates.iter().filter_map(|c| c.outward).reduce(f64::max) {
+                1.0
+            } else {
+                0.0
+            };
+        }
+    }
+    let total: f64 = probs.iter().sum();
+    probs.iter_mut().for_each(|p| *p /= total.max(f64::MIN_POSITIVE));
+    let best = (0..candidates.len()).max_by(|&i, &j| probs[i].total_cmp(&probs[j])).unwrap_or(0);
+    let chosen = &candidates[best];
+
+    // 7. Uncertainty: the fit's covariance, the keypoints', and the other hypotheses' spread.
+    let (dir_var, pos_var) = propagate(&chosen.fit.w, &chosen.fit.covariance, &rays);
+    let cut_point = chosen.calyx + (chosen.abscission - chosen.calyx) * 0.5;
+    let mut dir_var = dir_var;
+    let mut pos_var = pos_var;
+    for (k, c) in candidates.iter().enumerate() {
+        if k != best {
+            let angle = c.direction.dot(&chosen.direction).clamp(-1.0, 1.0).acos();
+            let other_cut = c.calyx + (c.abscission - c.calyx) * 0.5;
+            dir_var += probs[k] * angle * angle;
+            pos_var += probs[k] * (other_cut - cut_point).norm_squared();
+        }
+    }
+    let kp = params.keypoint_sigma_px;
+    dir_var += (kp * std::f64::consts::SQRT_2 / pedicel.length_px).powi(2);
+    pos_var += (kp * cut_point.z / focal_px).powi(2);
+    let direction_std_deg = dir_var.sqrt().to_degrees();
+    let position_std_m = pos_var.sqrt();
+
+    let pedicel_inliers = chosen.fit.inliers.first().copied().unwrap_or(0);
+    let peduncle_inliers = chosen.fit.inliers.get(1).copied().unwrap_or(0);
+    let support_px = pedicel_inliers + peduncle_inliers;
+    let unreliable = reliability(params, direction_std_deg, position_std_m, support_px, reasons);
+    let hidden_probability = sphere_fit.as_ref().map(|_| {
+        candidates
+            .iter()
+            .zip(&probs)
+            .filter(|(c, _)| c.hypothesis == CalyxHypothesis::Hidden)
+            .map(|(_, p)| p)
+            .sum()
+    });
+    let fruit_center = match &sphere_fit {
+        Some(fit) => Some(fit.sphere.center),
+        None => usable(depth, obs.fruit_center_uv)
+            .and_then(|uv| sample_keypoint(depth, camera, uv, &params.sampling, None))
+            .map(|s| s.point),
+    };
+    let fused = FusedPedicel {
+        abscission: chosen.abscission,
+        calyx: chosen.calyx,
+        branch: (peduncle.is_some() && peduncle_inliers > 0).then_some(chosen.branch),
+        fruit_center,
+        direction: chosen.direction,
+        cut_point,
+        fruit: sphere_fit.as_ref().map(|f| f.sphere),
+        calyx_hidden: match chosen.hypothesis {
+            CalyxHypothesis::Visible | CalyxHypothesis::Rim => Some(false),
+            CalyxHypothesis::Hidden => Some(true),
+            CalyxHypothesis::Free => None,
+        },
+        direction_std_deg,
+        position_std_m,
+        support_px,
+        unreliable,
+        method: METHOD_FIT,
+        diagnostics: FusionDiagnostics {
+            pedicel_px: pedicel_inliers,
+            peduncle_px: peduncle_inliers,
+            fruit_px: sphere_fit.as_ref().map_or(0, |f| f.inliers),
+            depth_noise_frac: noise_frac,
+            hidden_probability,
+            pedicel_radius_m: Some(pedicel_radius_m),
+            fallback: None,
+        },
+    };
+    if !fused.is_finite() || fused.calyx.z <= 0.0 || fused.abscission.z <= 0.0 {
+        return Err(FusionError::Degenerate(
+            "the fit produced a point behind the camera or a non-finite value",
+        ));
+    }
+    Ok(fused)
+}
+
+/// The calyx hypotheses a sphere allows, each with its inverse-depth prior.
+fn calyx_priors(
+    fit: &SphereFit,
+    ray: &Vector3<f64>,
+    model_sigma_m: f64,
+) -> Vec<(CalyxHypothesis, Option<Prior>)> {
+    let s = fit.sphere;
+    let c = s.center.coords;
+    let a = ray.norm_squared();
+    let b = ray.dot(&c);
+    let q = b * b - a * (c.norm_squared() - s.radius_m * s.radius_m);
+    let prior = |t: f64, grad: nalgebra::Vector4<f64>, extra_var: f64| {
+        let var = (grad.transpose() * fit.covariance * grad)[(0, 0)] + model_sigma_m.powi(2) + extra_var;
+        Prior { vertex: CALYX, w: 1.0 / t, sigma_w: var.max(0.0).sqrt() / (t * t) }
+    };
+    if q > 0.0 {
+        // t = (b ∓ √q)/a; ∂t/∂c = (ray ∓ (b·ray − a·c)/√q)/a, ∂t/∂r = ∓ r/√q. A grazing ray
+        // (√q → 0) makes the derivatives blow up: the prior then rightly carries little weight.
+        let root = q.sqrt().max(1e-4 * a.sqrt() * s.radius_m);
+        let dq = (ray * b - c * a) / root;
+        [(CalyxHypothesis::Visible, -1.0), (CalyxHypothesis::Hidden, 1.0)]
+            .into_iter()
+            .map(|(h, sign)| {
+                let t = (b + sign * q.sqrt()) / a;
+                let gc = (ray + dq * sign) / a;
+                let grad = nalgebra::Vector4::new(gc.x, gc.y, gc.z, sign * s.radius_m / root);
+                (h, Some(prior(t, grad, 0.0)))
+            })
+            .collect()
+    } else {
+        let t = b / a;
+        let miss_m = (ray * t - c).norm() - s.radius_m;
+        let gc = ray / a;
+        let grad = nalgebra::Vector4::new(gc.x, gc.y, gc.z, 0.0);
+        vec![(CalyxHypothesis::Rim, Some(prior(t, grad, miss_m.powi(2) + s.radius_m.powi(2) * 0.01)))]
+    }
+}
+
+/// Stem radius from its width in the image: feet of a stem's pixels spread evenly over
+/// `[−r, r]`, so `r ≈ 2 · mean |perp|`. Only pixels off the fruit count (next to the fruit
+/// the band also holds fruit surface).
+fn stem_radius_m(pixels: &[BandPixel], focal_px: f64, default_m: f64) -> f64 {
+    let off_fruit: Vec<&BandPixel> = pixels.iter().filter(|p| p.fruit_z_m.is_none()).collect();
+    if off_fruit.len() < 6 {
+        return default_m;
+    }
+    let n = off_fruit.len() as f64;
+    let mean_perp = off_fruit.iter().map(|p| p.perp_px.abs()).sum::<f64>() / n;
+    let mean_z = off_fruit.iter().map(|p| p.z_m).sum::<f64>() / n;
+    (2.0 * mean_perp * mean_z / focal_px).clamp(0.0005, 0.006)
+}
+
+/// Variances of the direction (rad², RMS over its two tangent axes) and of the cut point
+/// (m², 3D) from the covariance of the inverse depths, by central differences.
+fn propagate(w: &[f64; 3], covariance: &Matrix3<f64>, rays: &[Vector3<f64>; 3]) -> (f64, f64) {
+    let eval = |w: &[f64; 3]| {
+        let c = rays[CALYX] / w[CALYX];
+        let a = rays[ABSCISSION] / w[ABSCISSION];
+        ((a - c).normalize(), (a + c) * 0.5)
+    };
+    let mut jd = Matrix3::zeros();
+    let mut jo = Matrix3::zeros();
+    for k in 0..2 {
+        let h = 1e-6 * w[k];
+        let (mut plus, mut minus) = (*w, *w);
+        plus[k] += h;
+        minus[k] -= h;
+        let (dp, op) = eval(&plus);
+        let (dm, om) = eval(&minus);
+        jd.set_column(k, &((dp - dm) / (2.0 * h)));
+        jo.set_column(k, &((op - om) / (2.0 * h)));
+    }
+    let dir = (jd * covariance * jd.transpose()).trace();
+    let pos = (jo * covariance * jo.transpose()).trace();
+    (dir.max(0.0), pos.max(0.0))
+}
+
+/// The reasons a target is unreliable, joined, or `None`.
+pub(crate) fn reliability(
+    params: &FusionParams,
+    direction_std_deg: f64,
+    position_std_m: f64,
+    support_px: usize,
+    mut reasons: Vec<String>,
+) -> Option<String> {
+    if direction_std_deg > params.max_direction_std_deg {
+        reasons.push(format!(
+            "pedicel direction uncertainty {direction_std_deg:.1}° exceeds {:.1}°",
+            params.max_direction_std_deg
+        ));
+    }
+    if position_std_m > params.max_position_std_m {
+        reasons.push(format!(
+            "cut-point uncertainty {:.1} mm exceeds {:.1} mm",
+            position_std_m * 1e3,
+            params.max_position_std_m * 1e3
+        ));
+    }
+    if support_px < params.min_support_px {
+        reasons.push(format!(
+            "only {support_px} depth pixels support the pedicel (need {})",
+            params.min_support_px
+        ));
+    }
+    (!reasons.is_empty()).then(|| reasons.join("; "))
+}

@@ -1,0 +1,352 @@
+//! Robust sphere fit (least median of squares over 4-point samples and the algebraic fit,
+//! then Tukey-weighted Gauss–Newton on the geometric distance) and ray–sphere
+//! intersections.
+//!
+//! Only the camera-facing cap of a fruit is seen, so the fit is weakest along the viewing
+//! ray; an optional prior (the fruit-centre keypoint's ray) pins the centre's other two
+//! coordinates.
+
+use nalgebra::{Matrix3, Matrix4, Point3, Vector3, Vector4};
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64;
+
+/// A sphere in the camera frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sphere {
+    /// Centre, camera frame, metres.
+    pub center: Point3<f64>,
+    /// Radius, metres.
+    pub radius_m: f64,
+}
+
+impl Sphere {
+    /// The parameters `t` (point = `t · ray`, from the camera centre) of the near and far
+    /// intersections of the ray along `ray`, or `None` when it misses. With `ray.z = 1`
+    /// (an undivided pixel ray), `t` is the depth along the optical axis.
+    pub fn ray_intersections(&self, ray: &Vector3<f64>) -> Option<(f64, f64)> {
+        let a = ray.norm_squared();
+        if a <= 0.0 || !a.is_finite() {
+            return None;
+        }
+        let b = ray.dot(&self.center.coords);
+        let disc = b * b - a * (self.center.coords.norm_squared() - self.radius_m * self.radius_m);
+        if disc < 0.0 || !disc.is_finite() {
+            return None;
+        }
+        let s = disc.sqrt();
+        Some(((b - s) / a, (b + s) / a))
+    }
+
+    /// The parameter `t` of the point of the ray along `ray` closest to the centre.
+    pub fn closest_approach(&self, ray: &Vector3<f64>) -> f64 {
+        ray.dot(&self.center.coords) / ray.norm_squared().max(f64::MIN_POSITIVE)
+    }
+
+    /// Distance of `p` from the surface: positive outside, negative inside, metres.
+    pub fn signed_distance_m(&self, p: &Point3<f64>) -> f64 {
+        (p - self.center).norm() - self.radius_m
+    }
+
+    /// Outward unit normal at (or towards) `p`.
+    pub fn normal_at(&self, p: &Point3<f64>) -> Vector3<f64> {
+        (p - self.center).try_normalize(1e-12).unwrap_or_else(|| -Vector3::z())
+    }
+}
+
+/// A soft constraint: the sphere's centre lies on the ray from the camera centre along
+/// `ray` (unit), within `sigma_rad` radians.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayPrior {
+    /// Unit direction from the camera centre.
+    pub ray: Vector3<f64>,
+    /// One-sigma angle between the ray and the direction to the centre, radians.
+    pub sigma_rad: f64,
+}
+
+/// Constants of [`fit_sphere_robust`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SphereFitParams {
+    /// Smallest accepted radius, metres (default 0.015: cherry tomatoes).
+    pub radius_min_m: f64,
+    /// Largest accepted radius, metres (default 0.06: beefsteak tomatoes).
+    pub radius_max_m: f64,
+    /// 4-point RANSAC hypotheses (default 64), besides the algebraic fit of all points.
+    pub ransac_iterations: usize,
+    /// Most points a hypothesis is scored on (an even stride), default 256.
+    pub max_scored_points: usize,
+    /// Gauss–Newton refinements (default 8).
+    pub refine_iterations: usize,
+    /// Seed of the RANSAC generator.
+    pub seed: u64,
+}
+
+impl Default for SphereFitParams {
+    fn default() -> Self {
+        Self {
+            radius_min_m: 0.015,
+            radius_max_m: 0.06,
+            ransac_iterations: 64,
+            max_scored_points: 256,
+            refine_iterations: 8,
+            seed: 0x5_0e4e,
+        }
+    }
+}
+
+/// A fitted sphere with its uncertainty.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SphereFit {
+    /// The sphere.
+    pub sphere: Sphere,
+    /// Points within 3 robust sigmas of the surface.
+    pub inliers: usize,
+    /// Robust sigma of the radial residuals, metres.
+    pub residual_std_m: f64,
+    /// Covariance of `(centre x, y, z, radius)`, square metres.
+    pub covariance: Matrix4<f64>,
+}
+
+/// Fits a sphere robustly to `points`, `None` with fewer than 8 points or when no sphere
+/// within the radius bounds explains half of them.
+pub fn fit_sphere_robust(
+    points: &[Point3<f64>],
+    params: &SphereFitParams,
+    center_prior: Option<&RayPrior>,
+) -> Option<SphereFit> {
+    let pts: Vec<Vector3<f64>> =
+        points.iter().filter(|p| p.iter().all(|v| v.is_finite())).map(|p| p.coords).collect();
+    let n = pts.len();
+    if n < 8 {
+        return None;
+    }
+    let stride = n.div_ceil(params.max_scored_points.max(16));
+    let scored: Vec<Vector3<f64>> = pts.iter().step_by(stride).copied().collect();
+    let in_range = |r: f64| r >= params.radius_min_m * 0.5 && r <= params.radius_max_m * 2.0;
+
+    let mut r2 = Vec::with_capacity(scored.len());
+    let mut lmeds = |c: &Vector3<f64>, r: f64| {
+        r2.clear();
+        r2.extend(scored.iter().map(|p| ((p - c).norm() - r).powi(2)));
+        let mid = r2.len() / 2;
+        *r2.select_nth_unstable_by(mid, f64::total_cmp).1
+    };
+    let mut best: Option<(f64, Vector3<f64>, f64)> = None;
+    let mut consider = |c: Vector3<f64>, r: f64, best: &mut Option<(f64, Vector3<f64>, f64)>| {
+        if !in_range(r) || !c.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        let cost = lmeds(&c, r);
+        if best.as_ref().is_none_or(|b| cost < b.0) {
+            *best = Some((cost, c, r));
+        }
+    };
+    if let Some((c, r)) = algebraic_fit(&pts) {
+        consider(c, r, &mut best);
+    }
+    let mut rng = Pcg64::seed_from_u64(params.seed);
+    for _ in 0..params.ransac_iterations {
+        let idx = [0; 4].map(|_| rng.random_range(0..n));
+        if let Some((c, r)) = sphere_through(&idx.map(|i| pts[i])) {
+            consider(c, r, &mut best);
+        }
+    }
+    let (best_cost, mut c, mut r) = best?;
+    let mut sigma =
+        (1.4826 * (1.0 + 5.0 / (scored.len() as f64 - 4.0).max(1.0)) * best_cost.sqrt()).max(1e-5);
+
+    // Tukey-weighted Gauss–Newton on the geometric residual |p − c| − r.
+    let mut abs_res = Vec::with_capacity(n);
+    let mut hessian = Matrix4::identity();
+    for it in 0..params.refine_iterations.max(1) {
+        let tukey = 4.685 * sigma;
+        let mut h = Matrix4::zeros();
+        let mut g = Vector4::zeros();
+        abs_res.clear();
+        for p in &pts {
+            let rel = p - c;
+            let dist = rel.norm();
+            if dist <= 1e-12 {
+                continue;
+            }
+            let res = dist - r;
+            abs_res.push(res.abs());
+            let u = res / tukey;
+            if u.abs() >= 1.0 {
+                continue;
+            }
+            let w = (1.0 - u * u).powi(2) / (sigma * sigma);
+            let j = Vector4::new(-rel.x / dist, -rel.y / dist, -rel.z / dist, -1.0);
+            h += j * j.transpose() * w;
+            g += j * (w * res);
+        }
+        if let Some(prior) = center_prior {
+            let u = prior.ray;
+            let proj = Matrix3::identity() - u * u.transpose();
+            let sigma_perp = (prior.sigma_rad * c.norm()).max(1e-9);
+            let e = proj * c / sigma_perp;
+            let jp = proj / sigma_perp;
+            let block = jp.transpose() * jp;
+            let grad = jp.transpose() * e;
+            for a in 0..3 {
+                g[a] += grad[a];
+                for b in 0..3 {
+                    h[(a, b)] += block[(a, b)];
+                }
+            }
+        }
+        hessian = h;
+        let Some(step) = h.cholesky().map(|ch| ch.solve(&(-g))) else { return None };
+        c += Vector3::new(step[0], step[1], step[2]);
+        r += step[3];
+        if !in_range(r) {
+            return None;
+        }
+        // Re-estimate the noise from the residuals (the median is robust to the outliers).
+        if !abs_res.is_empty() && it + 1 < params.refine_iterations {
+            let mid = abs_res.len() / 2;
+            let med = *abs_res.select_nth_unstable_by(mid, f64::total_cmp).1;
+            sigma = (1.4826 * med).max(1e-5);
+        }
+        if step.norm() < 1e-9 {
+            break;
+        }
+    }
+    if r < params.radius_min_m || r > params.radius_max_m || !c.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let inliers = pts.iter().filter(|p| ((*p - c).norm() - r).abs() < 3.0 * sigma).count();
+    if inliers * 2 < n {
+        return None;
+    }
+    let covariance = hessian.try_inverse().filter(|m| m.iter().all(|v| v.is_finite()))?;
+    Some(SphereFit {
+        sphere: Sphere { center: Point3::from(c), radius_m: r },
+        inliers,
+        residual_std_m: sigma,
+        covariance,
+    })
+}
+
+/// The sphere through four points, `None` when they are (nearly) coplanar.
+fn sphere_through(p: &[Vector3<f64>; 4]) -> Option<(Vector3<f64>, f64)> {
+    // |x − c|² = r² for all four ⇒ 2(pᵢ − p₀)·c = |pᵢ|² − |p₀|².
+    let rows = [p[1] - p[0], p[2] - p[0], p[3] - p[0]];
+    let a = Matrix3::from_rows(&[
+        rows[0].transpose() * 2.0,
+        rows[1].transpose() * 2.0,
+        rows[2].transpose() * 2.0,
+    ]);
+    let b = Vector3::new(
+        p[1].norm_squared() - p[0].norm_squared(),
+        p[2].norm_squared() - p[0].norm_squared(),
+        p[3].norm_squared() - p[0].norm_squared(),
+    );
+    let scale = rows.iter().map(|r| r.norm()).fold(0.0, f64::max);
+    if a.determinant().abs() < 1e-6 * (2.0 * scale).powi(3) {
+        return None;
+    }
+    let c = a.lu().solve(&b)?;
+    Some((c, (p[0] - c).norm()))
+}
+
+/// Least-squares fit of `|x|² − 2c·x + k = 0` to all points (about their centroid).
+fn algebraic_fit(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, f64)> {
+    let m = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+    let mut h = Matrix4::zeros();
+    let mut g = Vector4::zeros();
+    for p in pts {
+        let q = p - m;
+        let row = Vector4::new(2.0 * q.x, 2.0 * q.y, 2.0 * q.z, 1.0);
+        h += row * row.transpose();
+        g += row * q.norm_squared();
+    }
+    let x = h.cholesky()?.solve(&g);
+    let c = Vector3::new(x[0], x[1], x[2]);
+    let r2 = x[3] + c.norm_squared();
+    (r2 > 0.0).then(|| (m + c, r2.sqrt()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_distr::{Distribution, Normal};
+
+    /// Points of the camera-facing cap of a sphere, pushed along their rays by Gaussian depth
+    /// noise, with a fraction replaced by background outliers.
+    fn noisy_cap(
+        center: Vector3<f64>,
+        radius: f64,
+        sigma_m: f64,
+        outlier_frac: f64,
+        seed: u64,
+    ) -> Vec<Point3<f64>> {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let noise = Normal::new(0.0, sigma_m).expect("sigma");
+        let sphere = Sphere { center: Point3::from(center), radius_m: radius };
+        let mut out = Vec::new();
+        let half = radius / center.z * 1.05;
+        while out.len() < 800 {
+            let ray = Vector3::new(
+                center.x / center.z + rng.random_range(-half..half),
+                center.y / center.z + rng.random_range(-half..half),
+                1.0,
+            );
+            let Some((near, _)) = sphere.ray_intersections(&ray) else { continue };
+            let z =
+                if rng.random::<f64>() < outlier_frac { near + 0.3 } else { near + noise.sample(&mut rng) };
+            out.push(Point3::from(ray * z));
+        }
+        out
+    }
+
+    #[test]
+    fn sphere_fit_recovers_a_noisy_cap_with_outliers() {
+        let center = Vector3::new(0.02, 0.03, 0.45);
+        let pts = noisy_cap(center, 0.032, 0.0045, 0.15, 1);
+        let fit = fit_sphere_robust(&pts, &SphereFitParams::default(), None).expect("fit");
+        let err = (fit.sphere.center.coords - center).norm();
+        assert!(err < 0.003, "centre error {err}");
+        assert!((fit.sphere.radius_m - 0.032).abs() < 0.003, "radius {}", fit.sphere.radius_m);
+        assert!((fit.residual_std_m - 0.0045).abs() < 0.002, "sigma {}", fit.residual_std_m);
+        assert!(fit.covariance[(3, 3)] > 0.0);
+        // The centre-ray prior tightens the lateral position.
+        let prior = RayPrior { ray: center.normalize(), sigma_rad: 1e-3 };
+        let pinned = fit_sphere_robust(&pts, &SphereFitParams::default(), Some(&prior)).expect("fit");
+        let lateral =
+            |c: &Point3<f64>| (c.coords - center.normalize() * c.coords.dot(&center.normalize())).norm();
+        assert!(lateral(&pinned.sphere.center) < 0.001);
+    }
+
+    #[test]
+    fn sphere_fit_is_exact_on_noiseless_points() {
+        let center = Vector3::new(-0.05, 0.0, 0.35);
+        let pts = noisy_cap(center, 0.04, 0.0, 0.0, 2);
+        let fit = fit_sphere_robust(&pts, &SphereFitParams::default(), None).expect("fit");
+        assert!((fit.sphere.center.coords - center).norm() < 1e-6);
+        assert!((fit.sphere.radius_m - 0.04).abs() < 1e-6);
+    }
+
+    #[test]
+    fn sphere_fit_refuses_radii_out_of_range_and_too_few_points() {
+        let pts = noisy_cap(Vector3::new(0.0, 0.0, 0.5), 0.1, 0.0, 0.0, 3);
+        assert!(fit_sphere_robust(&pts, &SphereFitParams::default(), None).is_none());
+        assert!(fit_sphere_robust(&pts[..5], &SphereFitParams::default(), None).is_none());
+    }
+
+    #[test]
+    fn ray_meets_the_sphere_at_near_and_far_points() {
+        let s = Sphere { center: Point3::new(0.0, 0.0, 0.5), radius_m: 0.03 };
+        let (near, far) = s.ray_intersections(&Vector3::z()).expect("hit");
+        assert!((near - 0.47).abs() < 1e-12 && (far - 0.53).abs() < 1e-12);
+        // An undivided pixel ray (z = 1) gives depths; a unit ray gives ranges.
+        let ray = Vector3::new(0.03, 0.0, 1.0);
+        let (near, far) = s.ray_intersections(&ray).expect("hit");
+        for t in [near, far] {
+            assert!((s.signed_distance_m(&Point3::from(ray * t))).abs() < 1e-12);
+        }
+        assert!(near < far);
+        assert!(s.ray_intersections(&Vector3::new(0.1, 0.0, 1.0)).is_none());
+        assert!((s.closest_approach(&Vector3::z()) - 0.5).abs() < 1e-12);
+        assert!((s.normal_at(&Point3::new(0.0, 0.0, 0.47)) + Vector3::z()).norm() < 1e-12);
+    }
+}
