@@ -100,6 +100,24 @@ struct Obs {
     sigma: f64,
 }
 
+/// Per-pixel constants, computed once per fit.
+#[derive(Clone, Copy)]
+struct Px {
+    lambda: f64,
+    z_m: f64,
+    sigma_m: f64,
+    /// The pixel's unit ray (its z is `1/|ray|` of the `z = 1` ray).
+    unit: [f64; 3],
+    /// Lateral distance of the ray from the stem's axis, metres.
+    lateral_m: f64,
+    /// Normalised residual to the fruit's surface, when the ray meets the fruit.
+    fruit_r: Option<f64>,
+}
+
+/// Per-pixel residuals of one evaluation: observation, normalised residual to the stem,
+/// and whether the stem (rather than the fruit) explains the pixel.
+type Residuals = Vec<Vec<(Obs, f64, bool)>>;
+
 /// Fits the vertices' inverse depths; `None` when the bands and priors cannot fix them.
 pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg64) -> Option<AnchoredFit> {
     let mut used = [false; 3];
@@ -107,19 +125,40 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         used[b.ends[0]] = true;
         used[b.ends[1]] = true;
     }
+    let prepared: Vec<Vec<Px>> = bands
+        .iter()
+        .map(|band| {
+            band.pixels
+                .iter()
+                .map(|p| {
+                    let sigma_m = setup.noise.sigma_m(p.z_m);
+                    let n = (p.ray.x * p.ray.x + p.ray.y * p.ray.y + 1.0).sqrt();
+                    Px {
+                        lambda: p.lambda,
+                        z_m: p.z_m,
+                        sigma_m,
+                        unit: [p.ray.x / n, p.ray.y / n, 1.0 / n],
+                        lateral_m: p.perp_px.abs() * p.z_m / setup.focal_px,
+                        fruit_r: p.fruit_z_m.map(|zf| (p.z_m - zf) / sigma_m),
+                    }
+                })
+                .collect()
+        })
+        .collect();
     // Start: RANSAC per band on axis depths corrected for a stem seen side-on.
     let mut starts: Vec<Option<(f64, f64)>> = Vec::with_capacity(bands.len());
-    for band in bands {
-        let obs: Vec<Obs> = band
-            .pixels
+    for (band, px) in bands.iter().zip(&prepared) {
+        let mean_offset = band.radius_m * std::f64::consts::FRAC_PI_4;
+        let obs: Vec<Obs> = px
             .iter()
-            .filter(|p| !(band.occluded_by_fruit && p.fruit_z_m.is_some()))
-            .map(|p| observe(p, band.radius_m * std::f64::consts::FRAC_PI_4, &setup.noise))
+            .filter(|p| !(band.occluded_by_fruit && p.fruit_r.is_some()))
+            .map(|p| observe(p, mean_offset))
             .collect();
         let anchor = setup.priors.iter().find(|p| p.vertex == band.ends[0]).map(|p| (p.w, p.sigma_w));
         starts.push(ransac_band(&obs, anchor, setup.ransac_iterations, setup.tukey_c, rng));
     }
     let prior_of = |v: usize| setup.priors.iter().find(|p| p.vertex == v).map(|p| p.w);
+    let mut residuals: Residuals = prepared.iter().map(|p| Vec::with_capacity(p.len())).collect();
     // One start per band that found a line: its own ends from it, the other vertices from
     // the other bands, then the priors.
     let mut best: Option<([f64; 3], f64)> = None;
@@ -151,22 +190,24 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         if c.iter().any(|w| !w.is_finite() || *w <= 0.0) {
             continue;
         }
-        let cost = evaluate(bands, setup, &c).cost;
+        let cost = evaluate(bands, &prepared, setup, &c, &mut residuals);
         if best.as_ref().is_none_or(|b| cost < b.1) {
             best = Some((c, cost));
         }
     }
     let (mut w, _) = best?;
+    let start = w;
 
     let c = setup.tukey_c;
     let mut covariance = Matrix3::identity();
-    for _ in 0..20 {
-        let eval = evaluate(bands, setup, &w);
+    for _ in 0..12 {
+        evaluate(bands, &prepared, setup, &w, &mut residuals);
         let mut h = Matrix3::zeros();
         let mut g = Vector3::zeros();
         let (mut wsum, mut chi2) = (0.0, 0.0);
-        for (band, obs) in bands.iter().zip(&eval.obs) {
+        for (band, obs) in bands.iter().zip(&residuals) {
             let [i, j] = band.ends;
+            let (mut hii, mut hij, mut hjj, mut gi, mut gj) = (0.0, 0.0, 0.0, 0.0, 0.0);
             for &(o, r_norm, on_line) in obs {
                 if !on_line || r_norm.abs() >= c {
                     continue;
@@ -175,26 +216,32 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
                 let tw = (1.0 - u * u).powi(2);
                 let weight = tw / (o.sigma * o.sigma);
                 let (a0, a1) = (1.0 - o.lambda, o.lambda);
-                h[(i, i)] += weight * a0 * a0;
-                h[(i, j)] += weight * a0 * a1;
-                h[(j, i)] += weight * a0 * a1;
-                h[(j, j)] += weight * a1 * a1;
-                g[i] += weight * a0 * o.y;
-                g[j] += weight * a1 * o.y;
+                hii += weight * a0 * a0;
+                hij += weight * a0 * a1;
+                hjj += weight * a1 * a1;
+                gi += weight * a0 * o.y;
+                gj += weight * a1 * o.y;
                 wsum += tw;
                 chi2 += tw * r_norm * r_norm;
             }
+            h[(i, i)] += hii;
+            h[(i, j)] += hij;
+            h[(j, i)] += hij;
+            h[(j, j)] += hjj;
+            g[i] += gi;
+            g[j] += gj;
         }
         for p in setup.priors {
             let weight = 1.0 / (p.sigma_w * p.sigma_w);
             h[(p.vertex, p.vertex)] += weight;
             g[p.vertex] += weight * p.w;
         }
+        // An unused vertex stays where it is; a used one whose band lost every pixel to
+        // the robust weights is held (by a 1 m prior, negligible otherwise) at its start.
         for v in 0..3 {
-            if !used[v] {
-                h[(v, v)] += 1.0;
-                g[v] += w[v];
-            }
+            let weight = if used[v] { 1.0 / start[v].powi(4) } else { 1.0 };
+            h[(v, v)] += weight;
+            g[v] += weight * start[v];
         }
         let free = used.iter().filter(|u| **u).count() as f64;
         let inverse = h.try_inverse()?;
@@ -211,69 +258,67 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         }
         let change = (0..3).map(|v| ((next[v] - w[v]) / w[v]).abs()).fold(0.0, f64::max);
         w = [next[0], next[1], next[2]];
-        if change < 1e-7 {
+        if change < 1e-6 {
             break;
         }
     }
-    let eval = evaluate(bands, setup, &w);
+    let cost = evaluate(bands, &prepared, setup, &w, &mut residuals);
     let inliers =
-        eval.obs.iter().map(|o| o.iter().filter(|(_, r, on)| *on && r.abs() < 3.0).count()).collect();
-    Some(AnchoredFit { w, covariance, inliers, cost: eval.cost })
+        residuals.iter().map(|o| o.iter().filter(|(_, r, on)| *on && r.abs() < 3.0).count()).collect();
+    Some(AnchoredFit { w, covariance, inliers, cost })
 }
 
-/// Residuals of all bands at `w`: per pixel the observation, the normalised residual to
-/// the stem and whether the stem (rather than the fruit) explains it.
-struct Evaluation {
-    obs: Vec<Vec<(Obs, f64, bool)>>,
-    cost: f64,
-}
-
-fn evaluate(bands: &[Band<'_>], setup: &Setup<'_>, w: &[f64; 3]) -> Evaluation {
+/// Fills `out` with every band pixel's residuals at `w` and returns the bounded robust
+/// cost of all pixels and priors.
+fn evaluate(
+    bands: &[Band<'_>],
+    prepared: &[Vec<Px>],
+    setup: &Setup<'_>,
+    w: &[f64; 3],
+    out: &mut Residuals,
+) -> f64 {
     let c2 = setup.tukey_c * setup.tukey_c;
     let mut cost = 0.0;
-    let mut all = Vec::with_capacity(bands.len());
-    for band in bands {
+    for ((band, px), res) in bands.iter().zip(prepared).zip(out.iter_mut()) {
+        res.clear();
         let [i, j] = band.ends;
         let from = setup.rays[i] / w[i];
         let to = setup.rays[j] / w[j];
         let axis = (to - from).try_normalize(1e-12).unwrap_or_else(Vector3::y);
-        let mut out = Vec::with_capacity(band.pixels.len());
-        for p in band.pixels {
-            let off = surface_offset_m(p, band.radius_m, &axis, setup.focal_px);
-            let o = observe(p, off, &setup.noise);
+        let r2 = band.radius_m * band.radius_m;
+        for p in px {
+            // Surface → axis along the ray: √(r² − x²)/sin θ, in depth units (× unit.z).
+            let offset = if p.lateral_m < band.radius_m {
+                let u = p.unit;
+                let cx = u[1] * axis.z - u[2] * axis.y;
+                let cy = u[2] * axis.x - u[0] * axis.z;
+                let cz = u[0] * axis.y - u[1] * axis.x;
+                let sin_theta = (cx * cx + cy * cy + cz * cz).sqrt().max(0.3);
+                (r2 - p.lateral_m * p.lateral_m).sqrt() / sin_theta * u[2]
+            } else {
+                0.0
+            };
+            let o = observe(p, offset);
             let predicted = (1.0 - o.lambda) * w[i] + o.lambda * w[j];
             let r_line = (o.y - predicted) / o.sigma;
-            let r_fruit = p.fruit_z_m.map(|zf| (p.z_m - zf) / setup.noise.sigma_m(p.z_m));
-            let (r_eff, on_line) = match r_fruit {
+            let (r_eff, on_line) = match p.fruit_r {
                 Some(rf) if band.occluded_by_fruit => (rf, false),
                 Some(rf) if rf.abs() < r_line.abs() => (rf, false),
                 _ => (r_line, true),
             };
             cost += (r_eff * r_eff).min(c2);
-            out.push((o, r_line, on_line));
+            res.push((o, r_line, on_line));
         }
-        all.push(out);
     }
     for p in setup.priors {
         cost += ((w[p.vertex] - p.w) / p.sigma_w).powi(2);
     }
-    Evaluation { obs: all, cost }
+    cost
 }
 
-/// Depth from the stem's visible surface to its axis along the pixel's ray, metres.
-fn surface_offset_m(p: &BandPixel, radius_m: f64, axis: &Vector3<f64>, focal_px: f64) -> f64 {
-    let lateral_m = p.perp_px.abs() * p.z_m / focal_px;
-    if lateral_m >= radius_m {
-        return 0.0;
-    }
-    let ray_norm = p.ray.norm();
-    let sin_theta = (p.ray / ray_norm).cross(axis).norm().max(0.3);
-    (radius_m * radius_m - lateral_m * lateral_m).sqrt() / sin_theta / ray_norm
-}
-
-fn observe(p: &BandPixel, offset_m: f64, noise: &Noise) -> Obs {
+fn observe(p: &Px, offset_m: f64) -> Obs {
     let z_axis = p.z_m + offset_m;
-    Obs { lambda: p.lambda, y: 1.0 / z_axis, sigma: noise.sigma_m(p.z_m) / (z_axis * z_axis) }
+    Obs { lambda: p.lambda, y: 1.0 / z_axis, sigma: p.sigma_m / (z_axis * z_axis) }
 }
 
 /// MSAC line `y(λ) = y0 + (y1 − y0)·λ` through the observations; with an `anchor` (a prior
@@ -286,9 +331,11 @@ fn ransac_band(
     rng: &mut Pcg64,
 ) -> Option<(f64, f64)> {
     let c2 = tukey_c * tukey_c;
+    // Hypotheses are scored on at most ~96 observations (an even stride), for speed.
+    let scored: Vec<Obs> = obs.iter().step_by(obs.len().div_ceil(96).max(1)).copied().collect();
     let cost_of = |y0: f64, y1: f64| {
         let mut cost: f64 =
-            obs.iter().map(|o| ((o.y - (y0 + (y1 - y0) * o.lambda)) / o.sigma).powi(2).min(c2)).sum();
+            scored.iter().map(|o| ((o.y - (y0 + (y1 - y0) * o.lambda)) / o.sigma).powi(2).min(c2)).sum();
         if let Some((a, s)) = anchor {
             cost += ((y0 - a) / s).powi(2).min(c2);
         }

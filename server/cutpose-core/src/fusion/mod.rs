@@ -105,12 +105,16 @@ pub struct FusionParams {
     /// Half-width of the band gathered along the 2D pedicel and peduncle segments, pixels.
     /// Default 4.0: covers stems up to 8 px wide; the fit finds the stem's own width.
     pub band_half_width_px: f64,
+    /// Peduncle pixels within this distance of the branch point are left out, pixels
+    /// (default 10: the branch, thicker than the peduncle, fills the band there; a 5 mm
+    /// branch radius is 10 px at 0.3 m).
+    pub branch_trim_px: f64,
     /// The fruit sphere fit.
     pub fruit: SphereFitParams,
-    /// Most fruit pixels gathered (evenly strided over the region), default 2000: the
-    /// centre's precision saturates well before, and the fit stays well under 1 ms.
+    /// Most fruit points fitted (default 600): the fruit's pixels are averaged over square
+    /// blocks to about this many, so the fit uses every pixel and stays well under 1 ms.
     pub fruit_max_points: usize,
-    /// Fewest fruit pixels for a sphere fit (default 60).
+    /// Fewest fruit points (block means) for a sphere fit (default 60).
     pub fruit_min_points: usize,
     /// One-sigma distance between the fruit-centre keypoint and the projection of the
     /// sphere centre, pixels (default 4.0; `f64::INFINITY` ignores the keypoint).
@@ -157,8 +161,9 @@ impl Default for FusionParams {
             background_behind_m: 0.10,
             foreground_ahead_m: 0.08,
             band_half_width_px: 4.0,
+            branch_trim_px: 10.0,
             fruit: SphereFitParams::default(),
-            fruit_max_points: 2000,
+            fruit_max_points: 600,
             fruit_min_points: 60,
             fruit_center_sigma_px: 4.0,
             calyx_model_sigma_m: 0.001,

@@ -75,13 +75,14 @@ pub(crate) fn fit_pedicel(
 
     // 1. The fruit.
     let stems: Vec<Segment2> = std::iter::once(pedicel).chain(peduncle).collect();
-    let fruit_pts = fruit_points(depth, camera, obs, &stems, params);
+    let fruit = fruit_points(depth, camera, obs, &stems, params);
+    let fruit_pts = &fruit.points;
     let center_prior =
         usable(depth, obs.fruit_center_uv).filter(|_| params.fruit_center_sigma_px.is_finite()).map(|uv| {
             RayPrior { ray: camera.ray(uv[0], uv[1]), sigma_rad: params.fruit_center_sigma_px / focal_px }
         });
     let sphere_fit = (fruit_pts.len() >= params.fruit_min_points)
-        .then(|| fit_sphere_robust(&fruit_pts, &params.fruit, center_prior.as_ref()))
+        .then(|| fit_sphere_robust(fruit_pts, &params.fruit, center_prior.as_ref()))
         .flatten();
     if let (Some(fit), Some(uv)) = (&sphere_fit, usable(depth, obs.fruit_center_uv))
         && let Some((u, v)) = camera.project(&fit.sphere.center)
@@ -94,21 +95,10 @@ pub(crate) fn fit_pedicel(
     }
 
     // 2. The noise, measured on the fruit as a fraction of depth.
-    let noise_frac = sphere_fit.as_ref().and_then(|fit| {
-        let mut res: Vec<f64> = fruit_pts
-            .iter()
-            .filter_map(|p| {
-                let (near, _) = fit.sphere.ray_intersections(&(p.coords / p.z))?;
-                Some((p.z - near).abs())
-            })
-            .collect();
-        if res.len() < 10 {
-            return None;
-        }
-        let mid = res.len() / 2;
-        let mad = *res.select_nth_unstable_by(mid, f64::total_cmp).1;
-        Some(1.4826 * mad / fit.sphere.center.z)
-    });
+    // (The sphere fit minimises depth residuals: its robust sigma is the depth noise of a
+    // block mean.)
+    let noise_frac =
+        sphere_fit.as_ref().map(|fit| fit.residual_std_m * fruit.mean_count.sqrt() / fit.sphere.center.z);
     let noise = Noise {
         frac: noise_frac.unwrap_or(params.assumed_depth_noise_frac),
         floor_m: params.min_depth_sigma_m,
@@ -144,6 +134,11 @@ pub(crate) fn fit_pedicel(
     let mut pedicel_px = gather_band(depth, camera, &pedicel, half, gate, peduncle.as_ref());
     let mut peduncle_px =
         peduncle.map(|s| gather_band(depth, camera, &s, half, gate, Some(&pedicel))).unwrap_or_default();
+    // The branch is thicker than the peduncle: near the branch point the band sees it.
+    if let Some(s) = &peduncle {
+        let keep = 1.0 - (params.branch_trim_px / s.length_px).min(0.5);
+        peduncle_px.retain(|p| p.lambda <= keep);
+    }
     if let Some(fit) = &sphere_fit {
         for p in pedicel_px.iter_mut().chain(peduncle_px.iter_mut()) {
             p.fruit_z_m = fit.sphere.ray_intersections(&p.ray).map(|(near, _)| near);
@@ -366,9 +361,11 @@ fn calyx_priors(
 
 /// Stem radius from its width in the image: feet of a stem's pixels spread evenly over
 /// `[−r, r]`, so `r ≈ 2 · mean |perp|`. Only pixels off the fruit count (next to the fruit
-/// the band also holds fruit surface).
+/// the band also holds fruit surface), and away from the segment's ends.
 fn stem_radius_m(pixels: &[BandPixel], focal_px: f64, default_m: f64) -> f64 {
-    let off_fruit: Vec<&BandPixel> = pixels.iter().filter(|p| p.fruit_z_m.is_none()).collect();
+    // Away from the ends too: the joints (knuckle, branch) are thicker.
+    let off_fruit: Vec<&BandPixel> =
+        pixels.iter().filter(|p| p.fruit_z_m.is_none() && (0.15..=0.85).contains(&p.lambda)).collect();
     if off_fruit.len() < 6 {
         return default_m;
     }

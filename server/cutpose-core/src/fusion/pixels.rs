@@ -23,7 +23,7 @@ impl Segment2 {
     /// `None` when the ends are less than one pixel apart.
     pub fn new(from: [f64; 2], to: [f64; 2]) -> Option<Self> {
         let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
-        let length_px = dx.hypot(dy);
+        let length_px = (dx * dx + dy * dy).sqrt();
         (length_px.is_finite() && length_px >= 1.0).then(|| Self {
             from,
             to,
@@ -43,14 +43,32 @@ impl Segment2 {
 
     /// Distance of `(u, v)` from the segment (not the infinite line), pixels.
     pub fn distance_px(&self, u: f64, v: f64) -> f64 {
+        self.distance_sq_px2(u, v).sqrt()
+    }
+
+    /// Squared distance of `(u, v)` from the segment, square pixels.
+    pub fn distance_sq_px2(&self, u: f64, v: f64) -> f64 {
         let (lambda, perp) = self.locate(u, v);
+        let sq = |a: f64, b: f64| a * a + b * b;
         if lambda < 0.0 {
-            (u - self.from[0]).hypot(v - self.from[1])
+            sq(u - self.from[0], v - self.from[1])
         } else if lambda > 1.0 {
-            (u - self.to[0]).hypot(v - self.to[1])
+            sq(u - self.to[0], v - self.to[1])
         } else {
-            perp.abs()
+            perp * perp
         }
+    }
+
+    /// True when `(u, v)` is within `d_px` of the segment (a cheap box test first).
+    pub fn within_px(&self, u: f64, v: f64, d_px: f64) -> bool {
+        if u < self.from[0].min(self.to[0]) - d_px
+            || u > self.from[0].max(self.to[0]) + d_px
+            || v < self.from[1].min(self.to[1]) - d_px
+            || v > self.from[1].max(self.to[1]) + d_px
+        {
+            return false;
+        }
+        self.distance_sq_px2(u, v) <= d_px * d_px
     }
 }
 
@@ -107,17 +125,30 @@ pub(crate) fn gather_band(
     out
 }
 
-/// The fruit's pixels as camera-frame points: the mask when given, otherwise the detector
-/// box on the fruit's side of the calyx (the half-plane away from the abscission), minus
-/// the stem bands; evenly strided to about `fruit_max_points`, and restricted to the
-/// nearest dense depth layer (the fruit, not the background between fruit and box corners).
+/// The fruit's depth pixels, block-averaged into at most about `fruit_max_points` points.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct FruitPoints {
+    /// Block means, camera frame, metres.
+    pub points: Vec<Point3<f64>>,
+    /// Mean number of pixels behind each point (its noise is the pixels' over `√count`).
+    pub mean_count: f64,
+}
+
+/// The fruit's pixels: the mask when given, otherwise the detector box on the fruit's side
+/// of the calyx (the half-plane away from the abscission) minus the stem bands; restricted
+/// to the nearest dense depth layer (the fruit, not the background in the box's corners),
+/// and averaged over square blocks sized so that about `fruit_max_points` remain.
+///
+/// Averaging rather than striding keeps every pixel's information (the fit's precision
+/// grows with the pixel count) at the cost of a fixed number of points; the fruit's
+/// curvature over a block of a few pixels is negligible.
 pub(crate) fn fruit_points(
     depth: &DepthImage,
     camera: &CameraIntrinsics,
     obs: &PedicelObservation,
     stems: &[Segment2],
     params: &FusionParams,
-) -> Vec<Point3<f64>> {
+) -> FruitPoints {
     let (w, h) = (depth.width() as i64, depth.height() as i64);
     let (lo_u, hi_u, lo_v, hi_v) = match &obs.mask {
         Some(m) => (
@@ -138,52 +169,75 @@ pub(crate) fn fruit_points(
     };
     let (lo_u, hi_u, lo_v, hi_v) = (lo_u.max(0), hi_u.min(w - 1), lo_v.max(0), hi_v.min(h - 1));
     if hi_u < lo_u || hi_v < lo_v {
-        return Vec::new();
+        return FruitPoints::default();
     }
-    let area = ((hi_u - lo_u + 1) * (hi_v - lo_v + 1)) as f64;
-    // About half the box lies on the fruit's side of the calyx.
-    let stride = ((0.5 * area / params.fruit_max_points.max(1) as f64).sqrt().floor() as i64).max(1);
     let axis = [obs.abscission_uv[0] - obs.calyx_uv[0], obs.abscission_uv[1] - obs.calyx_uv[1]];
     let keep_out = params.band_half_width_px + 1.0;
-    let (z_min, z_max) = (f64::from(params.sampling.min_m), f64::from(params.sampling.max_m));
-    let data = depth.as_slice();
-    let mut samples: Vec<(f64, f64, f64)> = Vec::new();
-    // Offset the grid so a strided scan does not always start on the box's edge.
-    let mut v = lo_v + stride / 2;
-    while v <= hi_v {
-        let mut u = lo_u + stride / 2;
-        while u <= hi_u {
+    let in_region = |u: i64, v: i64| match &obs.mask {
+        Some(m) => m.contains(u, v),
+        None => {
             let (uf, vf) = (u as f64, v as f64);
-            let inside = match &obs.mask {
-                Some(m) => m.contains(u, v),
-                None => {
-                    (uf - obs.calyx_uv[0]) * axis[0] + (vf - obs.calyx_uv[1]) * axis[1] < 0.0
-                        && stems.iter().all(|s| s.distance_px(uf, vf) > keep_out)
-                }
-            };
-            if inside {
-                let z = f64::from(data[(v * w + u) as usize]);
-                if z > 0.0 && z >= z_min && z <= z_max {
-                    samples.push((uf, vf, z));
-                }
-            }
-            u += stride;
+            (uf - obs.calyx_uv[0]) * axis[0] + (vf - obs.calyx_uv[1]) * axis[1] < 0.0
+                && !stems.iter().any(|s| s.within_px(uf, vf, keep_out))
         }
-        v += stride;
-    }
-    let Some((lo, hi)) = densest_layer(&samples, 2.0 * params.fruit.radius_max_m) else {
-        return Vec::new();
     };
-    samples
-        .into_iter()
-        .filter(|s| s.2 >= lo && s.2 <= hi)
-        .map(|(u, v, z)| camera.deproject(u, v, z))
-        .collect()
+    let (z_min, z_max) = (params.sampling.min_m, params.sampling.max_m);
+    let data = depth.as_slice();
+    let depth_at = |u: i64, v: i64| {
+        let z = data[(v * w + u) as usize];
+        (z > 0.0 && z >= z_min && z <= z_max).then_some(f64::from(z))
+    };
+
+    // Pass 1, strided: the depth layer of the fruit.
+    let area = ((hi_u - lo_u + 1) * (hi_v - lo_v + 1)) as f64;
+    let coarse = ((area / 600.0).sqrt().ceil() as i64).max(1);
+    let mut layer_z = Vec::new();
+    for v in (lo_v..=hi_v).step_by(coarse as usize) {
+        for u in (lo_u..=hi_u).step_by(coarse as usize) {
+            if in_region(u, v)
+                && let Some(z) = depth_at(u, v)
+            {
+                layer_z.push(z);
+            }
+        }
+    }
+    let Some((z_lo, z_hi)) = densest_layer(&mut layer_z, 2.0 * params.fruit.radius_max_m) else {
+        return FruitPoints::default();
+    };
+
+    // Pass 2, every pixel: block means. About half the box is on the fruit's side.
+    let block = ((0.5 * area / params.fruit_max_points.max(1) as f64).sqrt().ceil() as i64).max(1);
+    let blocks_u = ((hi_u - lo_u) / block + 1) as usize;
+    let blocks_v = ((hi_v - lo_v) / block + 1) as usize;
+    let mut sums = vec![[0.0f64; 4]; blocks_u * blocks_v];
+    for v in lo_v..=hi_v {
+        let row = ((v - lo_v) / block) as usize * blocks_u;
+        for u in lo_u..=hi_u {
+            let Some(z) = depth_at(u, v) else { continue };
+            if z < z_lo || z > z_hi || !in_region(u, v) {
+                continue;
+            }
+            let s = &mut sums[row + ((u - lo_u) / block) as usize];
+            s[0] += u as f64;
+            s[1] += v as f64;
+            s[2] += z;
+            s[3] += 1.0;
+        }
+    }
+    // Blocks at least half full, so every point has about the same weight.
+    let min_count = ((block * block) as f64 * 0.5).max(1.0);
+    let mut points = Vec::new();
+    let mut total = 0.0;
+    for s in sums.iter().filter(|s| s[3] >= min_count) {
+        points.push(camera.deproject(s[0] / s[3], s[1] / s[3], s[2] / s[3]));
+        total += s[3];
+    }
+    let mean_count = if points.is_empty() { 0.0 } else { total / points.len() as f64 };
+    FruitPoints { points, mean_count }
 }
 
 /// The depth interval of width `width_m` holding the most samples (the nearer one on ties).
-fn densest_layer(samples: &[(f64, f64, f64)], width_m: f64) -> Option<(f64, f64)> {
-    let mut z: Vec<f64> = samples.iter().map(|s| s.2).collect();
+fn densest_layer(z: &mut [f64], width_m: f64) -> Option<(f64, f64)> {
     if z.is_empty() {
         return None;
     }
@@ -216,9 +270,9 @@ mod tests {
 
     #[test]
     fn densest_layer_prefers_the_fruit_over_the_background() {
-        let mut s: Vec<(f64, f64, f64)> = (0..30).map(|k| (0.0, 0.0, 0.40 + 0.001 * k as f64)).collect();
-        s.extend((0..20).map(|k| (0.0, 0.0, 0.80 + 0.001 * k as f64)));
-        let (lo, hi) = densest_layer(&s, 0.12).expect("layer");
+        let mut s: Vec<f64> = (0..30).map(|k| 0.40 + 0.001 * k as f64).collect();
+        s.extend((0..20).map(|k| 0.80 + 0.001 * k as f64));
+        let (lo, hi) = densest_layer(&mut s, 0.12).expect("layer");
         assert!(lo <= 0.40 && hi >= 0.429 && hi < 0.8);
     }
 }

@@ -74,8 +74,11 @@ pub struct SphereFitParams {
     pub ransac_iterations: usize,
     /// Most points a hypothesis is scored on (an even stride), default 256.
     pub max_scored_points: usize,
-    /// Gauss–Newton refinements (default 8).
+    /// Gauss–Newton refinements per stage (default 8).
     pub refine_iterations: usize,
+    /// The points are depth pixels from a camera at the origin: refine on depth residuals
+    /// (default true; see [`fit_sphere_robust`]).
+    pub depth_residuals: bool,
     /// Seed of the RANSAC generator.
     pub seed: u64,
 }
@@ -88,6 +91,7 @@ impl Default for SphereFitParams {
             ransac_iterations: 64,
             max_scored_points: 256,
             refine_iterations: 8,
+            depth_residuals: true,
             seed: 0x5_0e4e,
         }
     }
@@ -108,123 +112,219 @@ pub struct SphereFit {
 
 /// Fits a sphere robustly to `points`, `None` with fewer than 8 points or when no sphere
 /// within the radius bounds explains half of them.
+///
+/// With [`SphereFitParams::depth_residuals`] (the default) the points must be depth pixels
+/// deprojected from a camera at the origin: the final fit then minimises their depth
+/// residuals along their rays, the error the sensor makes. The geometric distance
+/// `|p − c| − r` is biased for such noise on a cap seen from one side (the fitted sphere
+/// comes out smaller and nearer: −1.4 mm radius, −2.4 mm centre depth for a 32 mm fruit at
+/// 0.45 m with 1 % noise), so it only serves to start.
 pub fn fit_sphere_robust(
     points: &[Point3<f64>],
     params: &SphereFitParams,
     center_prior: Option<&RayPrior>,
 ) -> Option<SphereFit> {
-    let pts: Vec<Vector3<f64>> =
-        points.iter().filter(|p| p.iter().all(|v| v.is_finite())).map(|p| p.coords).collect();
+    let pts: Vec<[f64; 3]> =
+        points.iter().filter(|p| p.iter().all(|v| v.is_finite())).map(|p| [p.x, p.y, p.z]).collect();
     let n = pts.len();
     if n < 8 {
         return None;
     }
     let stride = n.div_ceil(params.max_scored_points.max(16));
-    let scored: Vec<Vector3<f64>> = pts.iter().step_by(stride).copied().collect();
+    let scored: Vec<[f64; 3]> = pts.iter().step_by(stride).copied().collect();
     let in_range = |r: f64| r >= params.radius_min_m * 0.5 && r <= params.radius_max_m * 2.0;
 
     let mut r2 = Vec::with_capacity(scored.len());
-    let mut lmeds = |c: &Vector3<f64>, r: f64| {
-        r2.clear();
-        r2.extend(scored.iter().map(|p| ((p - c).norm() - r).powi(2)));
-        let mid = r2.len() / 2;
-        *r2.select_nth_unstable_by(mid, f64::total_cmp).1
-    };
-    let mut best: Option<(f64, Vector3<f64>, f64)> = None;
-    let mut consider = |c: Vector3<f64>, r: f64, best: &mut Option<(f64, Vector3<f64>, f64)>| {
+    let mut best: Option<(f64, [f64; 3], f64)> = None;
+    let mut consider = |c: Vector3<f64>, r: f64, best: &mut Option<(f64, [f64; 3], f64)>| {
         if !in_range(r) || !c.iter().all(|v| v.is_finite()) {
             return;
         }
-        let cost = lmeds(&c, r);
+        let c = [c.x, c.y, c.z];
+        r2.clear();
+        r2.extend(scored.iter().map(|p| (dist(p, &c) - r).powi(2)));
+        let mid = r2.len() / 2;
+        let cost = *r2.select_nth_unstable_by(mid, f64::total_cmp).1;
         if best.as_ref().is_none_or(|b| cost < b.0) {
             *best = Some((cost, c, r));
         }
     };
+    let as_vec = |p: &[f64; 3]| Vector3::new(p[0], p[1], p[2]);
     if let Some((c, r)) = algebraic_fit(&pts) {
         consider(c, r, &mut best);
     }
     let mut rng = Pcg64::seed_from_u64(params.seed);
     for _ in 0..params.ransac_iterations {
         let idx = [0; 4].map(|_| rng.random_range(0..n));
-        if let Some((c, r)) = sphere_through(&idx.map(|i| pts[i])) {
+        if let Some((c, r)) = sphere_through(&idx.map(|i| as_vec(&pts[i]))) {
             consider(c, r, &mut best);
         }
     }
-    let (best_cost, mut c, mut r) = best?;
-    let mut sigma =
-        (1.4826 * (1.0 + 5.0 / (scored.len() as f64 - 4.0).max(1.0)) * best_cost.sqrt()).max(1e-5);
+    let (best_cost, c, r) = best?;
+    let sigma = (1.4826 * (1.0 + 5.0 / (scored.len() as f64 - 4.0).max(1.0)) * best_cost.sqrt()).max(1e-5);
+    let start = Refined { c, r, sigma, hessian: Matrix4::identity() };
+    // The geometric stage only brings the depth stage close: a subset will do.
+    let subset: Vec<[f64; 3]> = if params.depth_residuals { scored.clone() } else { pts.clone() };
+    let geometric =
+        refine(&subset, start, center_prior, params.refine_iterations, Residual::Geometric, in_range)?;
+    let fit = if params.depth_residuals {
+        refine(&pts, geometric, center_prior, params.refine_iterations, Residual::Depth, in_range)?
+    } else {
+        geometric
+    };
+    let (c, r) = (fit.c, fit.r);
+    if r < params.radius_min_m || r > params.radius_max_m || !c.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let kind = if params.depth_residuals { Residual::Depth } else { Residual::Geometric };
+    let inliers = pts
+        .iter()
+        .filter(|p| residual(p, &c, r, kind).is_some_and(|(res, _)| res.abs() < 3.0 * fit.sigma))
+        .count();
+    if inliers * 2 < n {
+        return None;
+    }
+    let covariance = fit.hessian.try_inverse().filter(|m| m.iter().all(|v| v.is_finite()))?;
+    Some(SphereFit {
+        sphere: Sphere { center: Point3::new(c[0], c[1], c[2]), radius_m: r },
+        inliers,
+        residual_std_m: fit.sigma,
+        covariance,
+    })
+}
 
-    // Tukey-weighted Gauss–Newton on the geometric residual |p − c| − r.
-    let mut abs_res = Vec::with_capacity(n);
-    let mut hessian = Matrix4::identity();
-    for it in 0..params.refine_iterations.max(1) {
-        let tukey = 4.685 * sigma;
-        let mut h = Matrix4::zeros();
-        let mut g = Vector4::zeros();
-        abs_res.clear();
-        for p in &pts {
-            let rel = p - c;
-            let dist = rel.norm();
-            if dist <= 1e-12 {
-                continue;
+/// Which residual a refinement minimises.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Residual {
+    /// `|p − c| − r`.
+    Geometric,
+    /// Measured depth minus the depth of the near intersection of the point's ray.
+    Depth,
+}
+
+/// A refinement's state.
+#[derive(Debug, Clone, Copy)]
+struct Refined {
+    c: [f64; 3],
+    r: f64,
+    sigma: f64,
+    hessian: Matrix4<f64>,
+}
+
+fn dist(p: &[f64; 3], c: &[f64; 3]) -> f64 {
+    ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt()
+}
+
+/// The residual of `p` and its gradient with respect to `(c, r)`; `None` where undefined
+/// (a depth residual whose ray misses the sphere or meets it within 66° of grazing, where
+/// the depth changes too fast with the sphere to linearise).
+fn residual(p: &[f64; 3], c: &[f64; 3], r: f64, kind: Residual) -> Option<(f64, [f64; 4])> {
+    match kind {
+        Residual::Geometric => {
+            let rel = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+            let d = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
+            (d > 1e-12).then(|| (d - r, [-rel[0] / d, -rel[1] / d, -rel[2] / d, -1.0]))
+        }
+        Residual::Depth => {
+            if p[2] <= 0.0 {
+                return None;
             }
-            let res = dist - r;
+            let ray = [p[0] / p[2], p[1] / p[2], 1.0];
+            let a = ray[0] * ray[0] + ray[1] * ray[1] + 1.0;
+            let b = ray[0] * c[0] + ray[1] * c[1] + c[2];
+            let cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+            let q = b * b - a * (cc - r * r);
+            // Half-chord ≥ 0.4 r: incidence within ~66° of the normal.
+            if q < a * (0.4 * r).powi(2) {
+                return None;
+            }
+            let root = q.sqrt();
+            let t = (b - root) / a;
+            // t = (b − √q)/a: ∂t/∂c = (ray − (b·ray − a·c)/√q)/a, ∂t/∂r = −r/√q;
+            // the residual z − t has the opposite gradient.
+            let mut g = [0.0; 4];
+            for k in 0..3 {
+                g[k] = -(ray[k] - (b * ray[k] - a * c[k]) / root) / a;
+            }
+            g[3] = r / root;
+            Some((p[2] - t, g))
+        }
+    }
+}
+
+/// Tukey-weighted Gauss–Newton from `start`, the noise re-estimated from the residuals'
+/// median each iteration.
+fn refine(
+    pts: &[[f64; 3]],
+    start: Refined,
+    prior: Option<&RayPrior>,
+    iterations: usize,
+    kind: Residual,
+    in_range: impl Fn(f64) -> bool,
+) -> Option<Refined> {
+    let Refined { mut c, mut r, mut sigma, .. } = start;
+    let mut abs_res = Vec::with_capacity(pts.len());
+    let mut hessian = Matrix4::identity();
+    for it in 0..iterations.max(1) {
+        let tukey = 4.685 * sigma;
+        let mut h = [[0.0f64; 4]; 4];
+        let mut g = [0.0f64; 4];
+        abs_res.clear();
+        for p in pts {
+            let Some((res, j)) = residual(p, &c, r, kind) else { continue };
             abs_res.push(res.abs());
             let u = res / tukey;
             if u.abs() >= 1.0 {
                 continue;
             }
             let w = (1.0 - u * u).powi(2) / (sigma * sigma);
-            let j = Vector4::new(-rel.x / dist, -rel.y / dist, -rel.z / dist, -1.0);
-            h += j * j.transpose() * w;
-            g += j * (w * res);
-        }
-        if let Some(prior) = center_prior {
-            let u = prior.ray;
-            let proj = Matrix3::identity() - u * u.transpose();
-            let sigma_perp = (prior.sigma_rad * c.norm()).max(1e-9);
-            let e = proj * c / sigma_perp;
-            let jp = proj / sigma_perp;
-            let block = jp.transpose() * jp;
-            let grad = jp.transpose() * e;
-            for a in 0..3 {
-                g[a] += grad[a];
-                for b in 0..3 {
-                    h[(a, b)] += block[(a, b)];
+            for a in 0..4 {
+                g[a] += w * res * j[a];
+                for b in a..4 {
+                    h[a][b] += w * j[a] * j[b];
                 }
             }
         }
-        hessian = h;
-        let Some(step) = h.cholesky().map(|ch| ch.solve(&(-g))) else { return None };
-        c += Vector3::new(step[0], step[1], step[2]);
+        if abs_res.len() < 8 {
+            return None;
+        }
+        let mut hm = Matrix4::from_fn(|a, b| if a <= b { h[a][b] } else { h[b][a] });
+        let mut gv = Vector4::from(g);
+        if let Some(prior) = prior {
+            let u = prior.ray;
+            let cv = Vector3::from(c);
+            let proj = Matrix3::identity() - u * u.transpose();
+            let sigma_perp = (prior.sigma_rad * cv.norm()).max(1e-9);
+            let jp = proj / sigma_perp;
+            let e = jp * cv;
+            let block = jp.transpose() * jp;
+            let grad = jp.transpose() * e;
+            for a in 0..3 {
+                gv[a] += grad[a];
+                for b in 0..3 {
+                    hm[(a, b)] += block[(a, b)];
+                }
+            }
+        }
+        hessian = hm;
+        let step = hm.cholesky()?.solve(&(-gv));
+        c = [c[0] + step[0], c[1] + step[1], c[2] + step[2]];
         r += step[3];
         if !in_range(r) {
             return None;
         }
         // Re-estimate the noise from the residuals (the median is robust to the outliers).
-        if !abs_res.is_empty() && it + 1 < params.refine_iterations {
+        if it + 1 < iterations {
             let mid = abs_res.len() / 2;
             let med = *abs_res.select_nth_unstable_by(mid, f64::total_cmp).1;
             sigma = (1.4826 * med).max(1e-5);
         }
-        if step.norm() < 1e-9 {
+        // A micrometre: far below any depth sensor's noise.
+        if step.norm() < 1e-6 {
             break;
         }
     }
-    if r < params.radius_min_m || r > params.radius_max_m || !c.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    let inliers = pts.iter().filter(|p| ((*p - c).norm() - r).abs() < 3.0 * sigma).count();
-    if inliers * 2 < n {
-        return None;
-    }
-    let covariance = hessian.try_inverse().filter(|m| m.iter().all(|v| v.is_finite()))?;
-    Some(SphereFit {
-        sphere: Sphere { center: Point3::from(c), radius_m: r },
-        inliers,
-        residual_std_m: sigma,
-        covariance,
-    })
+    Some(Refined { c, r, sigma, hessian })
 }
 
 /// The sphere through four points, `None` when they are (nearly) coplanar.
@@ -250,12 +350,12 @@ fn sphere_through(p: &[Vector3<f64>; 4]) -> Option<(Vector3<f64>, f64)> {
 }
 
 /// Least-squares fit of `|x|² − 2c·x + k = 0` to all points (about their centroid).
-fn algebraic_fit(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, f64)> {
-    let m = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+fn algebraic_fit(pts: &[[f64; 3]]) -> Option<(Vector3<f64>, f64)> {
+    let m = pts.iter().map(|p| Vector3::new(p[0], p[1], p[2])).sum::<Vector3<f64>>() / pts.len() as f64;
     let mut h = Matrix4::zeros();
     let mut g = Vector4::zeros();
     for p in pts {
-        let q = p - m;
+        let q = Vector3::new(p[0], p[1], p[2]) - m;
         let row = Vector4::new(2.0 * q.x, 2.0 * q.y, 2.0 * q.z, 1.0);
         h += row * row.transpose();
         g += row * q.norm_squared();
@@ -348,5 +448,41 @@ mod tests {
         assert!(s.ray_intersections(&Vector3::new(0.1, 0.0, 1.0)).is_none());
         assert!((s.closest_approach(&Vector3::z()) - 0.5).abs() < 1e-12);
         assert!((s.normal_at(&Point3::new(0.0, 0.0, 0.47)) + Vector3::z()).norm() < 1e-12);
+    }
+}
+
+#[cfg(test)]
+mod bias {
+    use super::*;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn depth_residual_fit_is_unbiased_under_depth_noise() {
+        let center = Vector3::new(0.0, 0.02, 0.45);
+        let radius = 0.032;
+        let s = Sphere { center: Point3::from(center), radius_m: radius };
+        let (mut dr, mut dz, mut gdr) = (0.0, 0.0, 0.0);
+        let runs = 10;
+        for seed in 0..runs {
+            let mut rng = Pcg64::seed_from_u64(seed);
+            let noise = Normal::new(0.0, 0.01).expect("sigma");
+            let mut pts = Vec::new();
+            for v in (-60..60).step_by(3) {
+                for u in (-60..60).step_by(3) {
+                    let ray = Vector3::new(f64::from(u) / 600.0, (f64::from(v) + 20.0) / 600.0, 1.0);
+                    if let Some((near, _)) = s.ray_intersections(&ray) {
+                        pts.push(Point3::from(ray * (near * (1.0 + noise.sample(&mut rng)))));
+                    }
+                }
+            }
+            let fit = fit_sphere_robust(&pts, &SphereFitParams::default(), None).expect("fit");
+            dr += fit.sphere.radius_m - radius;
+            dz += fit.sphere.center.z - center.z;
+            let geo = SphereFitParams { depth_residuals: false, ..Default::default() };
+            gdr += fit_sphere_robust(&pts, &geo, None).expect("fit").sphere.radius_m - radius;
+        }
+        let n = runs as f64;
+        assert!((dr / n).abs() < 0.0005 && (dz / n).abs() < 0.001, "bias dR {} dz {}", dr / n, dz / n);
+        assert!(gdr / n < -0.001, "the geometric fit's bias this test guards against: {}", gdr / n);
     }
 }

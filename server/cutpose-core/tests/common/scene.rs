@@ -1,0 +1,398 @@
+//! A seeded synthetic RGB-D scene of one tomato for the fusion accuracy suite.
+//!
+//! Geometry: a 640×480 pinhole camera (fx ≈ fy ≈ 600); a fruit sphere of radius 25–40 mm
+//! at 0.3–0.6 m; a cylindrical pedicel (a capsule) 12–30 mm long and 3–6 px wide leaving
+//! the fruit within 25° of its surface normal at the calyx, with yaw and pitch within ±35°;
+//! a peduncle 15–40 mm from the abscission to the branch point, bent 15–60° from the
+//! pedicel; a branch through the branch point; a background plane 0.3–0.5 m behind the
+//! fruit and, in half the scenes, a leaf plane 0.2–0.3 m behind covering part of the view.
+//! A requested share of scenes attach the pedicel on the fruit's far side, so the fruit
+//! hides the calyx.
+//!
+//! Depth (see [`DepthNoise`]): Gaussian noise with σ a percentage of depth, holes
+//! concentrated at depth discontinuities, mixed ("flying") pixels between foreground and
+//! background there. Pixels outside the target's neighbourhood (the box around every
+//! primitive's projection plus 24 px) get the background's exact depth: the fusion never
+//! reads them, and it keeps the suite fast.
+//!
+//! Ground truth is exact: keypoints are the projections of the true 3D points (on the
+//! stems' axes), the cut point is the midpoint of the true A and C.
+
+#![allow(dead_code)]
+
+use cutpose_core::boxes::BBox;
+use cutpose_core::camera::CameraIntrinsics;
+use cutpose_core::depth::DepthImage;
+use cutpose_core::fusion::{PedicelObservation, Sphere};
+use cutpose_core::pose::direction_from_yaw_pitch_deg;
+use nalgebra::{Point3, Rotation3, Unit, Vector3};
+use rand::{RngExt, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64;
+
+/// Image width, pixels.
+pub const WIDTH: usize = 640;
+/// Image height, pixels.
+pub const HEIGHT: usize = 480;
+
+/// The true geometry of a scene, camera frame, metres.
+#[derive(Debug, Clone)]
+pub struct Truth {
+    pub branch: Point3<f64>,
+    pub abscission: Point3<f64>,
+    pub calyx: Point3<f64>,
+    pub fruit_center: Point3<f64>,
+    pub fruit_radius_m: f64,
+    /// Unit, calyx → abscission.
+    pub direction: Vector3<f64>,
+    pub cut_point: Point3<f64>,
+    pub calyx_hidden: bool,
+    pub pedicel_radius_m: f64,
+    pub pedicel_length_m: f64,
+}
+
+/// The depth sensor model.
+#[derive(Debug, Clone, Copy)]
+pub struct DepthNoise {
+    /// Gaussian noise, σ as a fraction of depth (0.01 = 1 %).
+    pub sigma_frac: f64,
+    /// Probability of a hole at a depth-discontinuity pixel.
+    pub hole_edge_prob: f64,
+    /// Probability of a hole elsewhere.
+    pub hole_base_prob: f64,
+    /// Probability that a discontinuity pixel that is not a hole mixes the two depths.
+    pub flying_prob: f64,
+}
+
+impl DepthNoise {
+    /// RealSense-like: σ = `percent` % of depth, holes at discontinuities (≈ 6 % of the
+    /// target's box), some mixed pixels.
+    pub fn realsense(percent: f64) -> Self {
+        Self { sigma_frac: percent / 100.0, hole_edge_prob: 0.45, hole_base_prob: 0.01, flying_prob: 0.25 }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Capsule {
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+    radius_m: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Plane {
+    normal: Vector3<f64>,
+    offset: f64,
+}
+
+/// A rendered scene: camera, truth, the 2D observation and the noise-free depth.
+pub struct Scene {
+    pub camera: CameraIntrinsics,
+    pub truth: Truth,
+    pub obs: PedicelObservation,
+    /// `[u0, v0, u1, v1]` (inclusive) of the rendered neighbourhood.
+    pub roi: [usize; 4],
+    clean: Vec<f32>,
+    edge: Vec<bool>,
+    /// For each edge pixel, the depth across the discontinuity.
+    across: Vec<f32>,
+}
+
+fn uniform(rng: &mut Pcg64, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rng.random::<f64>()
+}
+
+/// A unit vector perpendicular to `v`, at a random angle about it.
+fn random_perpendicular(rng: &mut Pcg64, v: &Vector3<f64>) -> Vector3<f64> {
+    let helper = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let a = v.cross(&helper).normalize();
+    let b = v.cross(&a);
+    let phi = uniform(rng, 0.0, std::f64::consts::TAU);
+    a * phi.cos() + b * phi.sin()
+}
+
+/// `v` tilted by an angle drawn from `[lo_deg, hi_deg]` towards a random perpendicular.
+fn tilt(rng: &mut Pcg64, v: &Vector3<f64>, lo_deg: f64, hi_deg: f64) -> Vector3<f64> {
+    let angle_deg = uniform(rng, lo_deg, hi_deg);
+    let axis = Unit::new_normalize(v.cross(&random_perpendicular(rng, v)));
+    Rotation3::from_axis_angle(&axis, angle_deg.to_radians()) * v
+}
+
+fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let ab = b - a;
+    let s = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+    (a + ab * s - p).norm()
+}
+
+/// Smallest positive `t` with `t · ray` on the capsule (ray from the origin, `ray.z = 1`).
+fn hit_capsule(ray: &Vector3<f64>, c: &Capsule) -> Option<f64> {
+    let axis = c.to - c.from;
+    let length = axis.norm();
+    let u = axis / length;
+    let m = -c.from;
+    let r_perp = ray - u * ray.dot(&u);
+    let m_perp = m - u * m.dot(&u);
+    let a = r_perp.norm_squared();
+    let b = r_perp.dot(&m_perp);
+    let k = m_perp.norm_squared() - c.radius_m * c.radius_m;
+    let mut best = f64::INFINITY;
+    let disc = b * b - a * k;
+    if a > 1e-15 && disc >= 0.0 {
+        let t = (-b - disc.sqrt()) / a;
+        let s = (m + ray * t).dot(&u);
+        if t > 0.0 && (0.0..=length).contains(&s) {
+            best = t;
+        }
+    }
+    for end in [c.from, c.to] {
+        let cap = Sphere { center: Point3::from(end), radius_m: c.radius_m };
+        if let Some((near, _)) = cap.ray_intersections(ray)
+            && near > 0.0
+        {
+            best = best.min(near);
+        }
+    }
+    best.is_finite().then_some(best)
+}
+
+impl Scene {
+    /// A random scene from `seed`; `hidden` chooses whether the fruit hides the calyx.
+    pub fn generate(seed: u64, hidden: bool) -> Self {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let fx = uniform(&mut rng, 590.0, 610.0);
+        let camera = CameraIntrinsics {
+            fx,
+            fy: fx + uniform(&mut rng, -3.0, 3.0),
+            cx: 320.0 + uniform(&mut rng, -5.0, 5.0),
+            cy: 240.0 + uniform(&mut rng, -5.0, 5.0),
+            depth_scale: 0.001,
+        };
+        let fruit_z = uniform(&mut rng, 0.3, 0.6);
+        let radius = uniform(&mut rng, 0.025, 0.040);
+        let fruit = camera
+            .deproject(uniform(&mut rng, 250.0, 390.0), uniform(&mut rng, 290.0, 340.0), fruit_z)
+            .coords;
+
+        // Pedicel direction and attachment, until the calyx visibility is the one asked.
+        let (direction, calyx) = loop {
+            let d =
+                direction_from_yaw_pitch_deg(uniform(&mut rng, -35.0, 35.0), uniform(&mut rng, -35.0, 35.0));
+            let n = tilt(&mut rng, &d, 0.0, 25.0);
+            let c = fruit + n * radius;
+            if (n.dot(&c) > 0.0) == hidden {
+                break (d, c);
+            }
+        };
+        let pedicel_length = uniform(&mut rng, 0.012, 0.030);
+        let abscission = calyx + direction * pedicel_length;
+        let pedicel_radius = 0.5 * uniform(&mut rng, 3.0, 6.0) * abscission.z / camera.fx;
+        let peduncle_radius = pedicel_radius * uniform(&mut rng, 1.0, 1.5);
+
+        // Peduncle: bent from the pedicel, upwards, clear of the fruit.
+        let mut branch_point = abscission + direction * 0.02;
+        for _ in 0..50 {
+            let e = tilt(&mut rng, &direction, 15.0, 60.0);
+            let b = abscission + e * uniform(&mut rng, 0.015, 0.040);
+            if e.y < -0.3 && segment_distance(&fruit, &abscission, &b) > radius + peduncle_radius + 0.003 {
+                branch_point = b;
+                break;
+            }
+        }
+        // Branch through the branch point, roughly horizontal, clear of the fruit.
+        let phi = uniform(&mut rng, -40f64, 40.0).to_radians();
+        let along = Vector3::new(phi.cos(), uniform(&mut rng, -0.2, 0.2), phi.sin()).normalize();
+        let branch_radius = uniform(&mut rng, 0.003, 0.005);
+        let branch = Capsule {
+            from: branch_point - along * uniform(&mut rng, 0.04, 0.08),
+            to: branch_point + along * uniform(&mut rng, 0.04, 0.08),
+            radius_m: branch_radius,
+        };
+        let branch = (segment_distance(&fruit, &branch.from, &branch.to) > radius + branch_radius + 0.005)
+            .then_some(branch);
+
+        let pedicel = Capsule { from: calyx, to: abscission, radius_m: pedicel_radius };
+        let peduncle = Capsule { from: abscission, to: branch_point, radius_m: peduncle_radius };
+        let plane_at = |rng: &mut Pcg64, lo_m: f64, hi_m: f64| {
+            let behind = uniform(rng, lo_m, hi_m);
+            let normal = tilt(rng, &Vector3::z(), 0.0, 30.0);
+            let point = fruit + Vector3::z() * behind;
+            Plane { normal, offset: normal.dot(&point) }
+        };
+        let wall = plane_at(&mut rng, 0.3, 0.5);
+        let leaf = (rng.random::<f64>() < 0.5).then(|| {
+            let plane = plane_at(&mut rng, 0.2, 0.3);
+            // The leaf covers the image on one side of a line through a point near the fruit.
+            let angle = uniform(&mut rng, 0.0, std::f64::consts::TAU);
+            let (fu, fv) = camera.project(&Point3::from(fruit)).unwrap_or((320.0, 240.0));
+            let through = [fu + uniform(&mut rng, -80.0, 80.0), fv + uniform(&mut rng, -80.0, 80.0)];
+            (plane, [angle.cos(), angle.sin()], through)
+        });
+
+        // Region to render: every primitive's projection, plus a margin.
+        let project = |p: &Vector3<f64>| camera.project(&Point3::from(*p)).unwrap_or((0.0, 0.0));
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        let mut grow = |p: &Vector3<f64>, r_m: f64| {
+            let (u, v) = project(p);
+            let r_px = camera.fx * r_m / (p.z - r_m).max(0.05) + 2.0;
+            lo = [lo[0].min(u - r_px), lo[1].min(v - r_px)];
+            hi = [hi[0].max(u + r_px), hi[1].max(v + r_px)];
+        };
+        grow(&fruit, radius * 1.1);
+        for c in [Some(pedicel), Some(peduncle), branch].into_iter().flatten() {
+            grow(&c.from, c.radius_m);
+            grow(&c.to, c.radius_m);
+        }
+        let margin = 24.0;
+        let roi = [
+            (lo[0] - margin).floor().clamp(0.0, (WIDTH - 1) as f64) as usize,
+            (lo[1] - margin).floor().clamp(0.0, (HEIGHT - 1) as f64) as usize,
+            (hi[0] + margin).ceil().clamp(0.0, (WIDTH - 1) as f64) as usize,
+            (hi[1] + margin).ceil().clamp(0.0, (HEIGHT - 1) as f64) as usize,
+        ];
+
+        let fruit_sphere = Sphere { center: Point3::from(fruit), radius_m: radius };
+        let background = |u: f64, v: f64, ray: &Vector3<f64>| {
+            let mut t = wall.offset / wall.normal.dot(ray);
+            if let Some((plane, dir, through)) = &leaf
+                && (u - through[0]) * dir[0] + (v - through[1]) * dir[1] > 0.0
+            {
+                t = t.min(plane.offset / plane.normal.dot(ray));
+            }
+            t
+        };
+        let mut clean = vec![0.0f32; WIDTH * HEIGHT];
+        // 0 background, 1 fruit, 2 pedicel, 3 peduncle, 4 branch.
+        let mut id = vec![0u8; WIDTH * HEIGHT];
+        for v in 0..HEIGHT {
+            for u in 0..WIDTH {
+                let (uf, vf) = (u as f64, v as f64);
+                let ray = Vector3::new((uf - camera.cx) / camera.fx, (vf - camera.cy) / camera.fy, 1.0);
+                let mut t = background(uf, vf, &ray);
+                let mut what = 0u8;
+                if (roi[0]..=roi[2]).contains(&u) && (roi[1]..=roi[3]).contains(&v) {
+                    if let Some((near, _)) = fruit_sphere.ray_intersections(&ray)
+                        && near < t
+                    {
+                        (t, what) = (near, 1);
+                    }
+                    for (k, c) in [(2u8, Some(pedicel)), (3, Some(peduncle)), (4, branch)] {
+                        if let Some(hit) = c.and_then(|c| hit_capsule(&ray, &c))
+                            && hit < t
+                        {
+                            (t, what) = (hit, k);
+                        }
+                    }
+                }
+                clean[v * WIDTH + u] = t as f32;
+                id[v * WIDTH + u] = what;
+            }
+        }
+
+        // Discontinuities: a 4-neighbour more than 1 cm away.
+        let mut edge = vec![false; WIDTH * HEIGHT];
+        let mut across = vec![0.0f32; WIDTH * HEIGHT];
+        for v in roi[1]..=roi[3] {
+            for u in roi[0]..=roi[2] {
+                let z = clean[v * WIDTH + u];
+                let mut best = 0.0f32;
+                for (du, dv) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+                    let (x, y) = (u as i64 + du, v as i64 + dv);
+                    if x < 0 || y < 0 || x >= WIDTH as i64 || y >= HEIGHT as i64 {
+                        continue;
+                    }
+                    let other = clean[y as usize * WIDTH + x as usize];
+                    if (other - z).abs() > 0.01 && (other - z).abs() > (best - z).abs() {
+                        best = other;
+                    }
+                }
+                if best != 0.0 {
+                    edge[v * WIDTH + u] = true;
+                    across[v * WIDTH + u] = best;
+                }
+            }
+        }
+
+        // The detector box: the visible fruit and pedicel, and both keypoints.
+        let (mut bx, mut by) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
+        for v in roi[1]..=roi[3] {
+            for u in roi[0]..=roi[2] {
+                if matches!(id[v * WIDTH + u], 1 | 2) {
+                    bx = [bx[0].min(u as f64), bx[1].max(u as f64)];
+                    by = [by[0].min(v as f64), by[1].max(v as f64)];
+                }
+            }
+        }
+        let uv = |p: &Vector3<f64>| {
+            let (u, v) = project(p);
+            [u, v]
+        };
+        for p in [uv(&calyx), uv(&abscission)] {
+            bx = [bx[0].min(p[0] - 2.0), bx[1].max(p[0] + 2.0)];
+            by = [by[0].min(p[1] - 2.0), by[1].max(p[1] + 2.0)];
+        }
+        let obs = PedicelObservation {
+            branch_uv: Some(uv(&branch_point)),
+            abscission_uv: uv(&abscission),
+            calyx_uv: uv(&calyx),
+            fruit_center_uv: Some(uv(&fruit)),
+            scores: [0.9; 4],
+            bbox: BBox { x1: bx[0] as f32, y1: by[0] as f32, x2: bx[1] as f32, y2: by[1] as f32 },
+            mask: None,
+        };
+        let truth = Truth {
+            branch: Point3::from(branch_point),
+            abscission: Point3::from(abscission),
+            calyx: Point3::from(calyx),
+            fruit_center: Point3::from(fruit),
+            fruit_radius_m: radius,
+            direction,
+            cut_point: Point3::from((calyx + abscission) * 0.5),
+            calyx_hidden: hidden,
+            pedicel_radius_m: pedicel_radius,
+            pedicel_length_m: pedicel_length,
+        };
+        Self { camera, truth, obs, roi, clean, edge, across }
+    }
+
+    /// The depth image under `noise`, seeded.
+    pub fn depth(&self, noise: &DepthNoise, seed: u64) -> DepthImage {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut depth = self.clean.clone();
+        for v in self.roi[1]..=self.roi[3] {
+            for u in self.roi[0]..=self.roi[2] {
+                let k = v * WIDTH + u;
+                let mut z = f64::from(depth[k]);
+                let hole_prob = if self.edge[k] { noise.hole_edge_prob } else { noise.hole_base_prob };
+                if rng.random::<f64>() < hole_prob {
+                    depth[k] = 0.0;
+                    continue;
+                }
+                if self.edge[k] && rng.random::<f64>() < noise.flying_prob {
+                    z += rng.random::<f64>() * (f64::from(self.across[k]) - z);
+                }
+                if noise.sigma_frac > 0.0 {
+                    let g: f64 = StandardNormal.sample(&mut rng);
+                    z *= 1.0 + noise.sigma_frac * g;
+                }
+                depth[k] = z as f32;
+            }
+        }
+        DepthImage::from_metres(WIDTH, HEIGHT, depth).expect("size")
+    }
+
+    /// Fraction of the detector box's pixels that are holes in `depth`.
+    pub fn box_hole_fraction(&self, depth: &DepthImage) -> f64 {
+        let b = self.obs.bbox;
+        let (mut holes, mut all) = (0usize, 0usize);
+        for v in b.y1.max(0.0) as i64..=b.y2 as i64 {
+            for u in b.x1.max(0.0) as i64..=b.x2 as i64 {
+                all += 1;
+                if depth.get(u, v).is_none() {
+                    holes += 1;
+                }
+            }
+        }
+        holes as f64 / all.max(1) as f64
+    }
+}
