@@ -111,7 +111,7 @@ pub struct FusionParams {
     pub branch_trim_px: f64,
     /// The fruit sphere fit.
     pub fruit: SphereFitParams,
-    /// Most fruit points fitted (default 600): the fruit's pixels are averaged over square
+    /// Most fruit points fitted (default 400): the fruit's pixels are averaged over square
     /// blocks to about this many, so the fit uses every pixel and stays well under 1 ms.
     pub fruit_max_points: usize,
     /// Fewest fruit points (block means) for a sphere fit (default 60).
@@ -163,7 +163,7 @@ impl Default for FusionParams {
             band_half_width_px: 4.0,
             branch_trim_px: 10.0,
             fruit: SphereFitParams::default(),
-            fruit_max_points: 600,
+            fruit_max_points: 400,
             fruit_min_points: 60,
             fruit_center_sigma_px: 4.0,
             calyx_model_sigma_m: 0.001,

@@ -210,17 +210,20 @@ pub(crate) fn fruit_points(
     let blocks_u = ((hi_u - lo_u) / block + 1) as usize;
     let blocks_v = ((hi_v - lo_v) / block + 1) as usize;
     let mut sums = vec![[0.0f64; 4]; blocks_u * blocks_v];
+    // The layer test first: it is the cheapest and rejects holes and background.
+    let (z_lo, z_hi) = (z_lo as f32, (z_hi as f32).min(z_max));
     for v in lo_v..=hi_v {
         let row = ((v - lo_v) / block) as usize * blocks_u;
+        let line = &data[(v * w) as usize..((v + 1) * w) as usize];
         for u in lo_u..=hi_u {
-            let Some(z) = depth_at(u, v) else { continue };
+            let z = line[u as usize];
             if z < z_lo || z > z_hi || !in_region(u, v) {
                 continue;
             }
             let s = &mut sums[row + ((u - lo_u) / block) as usize];
             s[0] += u as f64;
             s[1] += v as f64;
-            s[2] += z;
+            s[2] += f64::from(z);
             s[3] += 1.0;
         }
     }

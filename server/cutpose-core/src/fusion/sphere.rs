@@ -70,11 +70,12 @@ pub struct SphereFitParams {
     pub radius_min_m: f64,
     /// Largest accepted radius, metres (default 0.06: beefsteak tomatoes).
     pub radius_max_m: f64,
-    /// 4-point RANSAC hypotheses (default 64), besides the algebraic fit of all points.
+    /// 4-point RANSAC hypotheses (default 32), besides the algebraic fit of all points
+    /// (which wins unless outliers abound).
     pub ransac_iterations: usize,
-    /// Most points a hypothesis is scored on (an even stride), default 256.
+    /// Most points a hypothesis is scored on (an even stride), default 128.
     pub max_scored_points: usize,
-    /// Gauss–Newton refinements per stage (default 8).
+    /// Gauss–Newton refinements per stage (default 6).
     pub refine_iterations: usize,
     /// The points are depth pixels from a camera at the origin: refine on depth residuals
     /// (default true; see [`fit_sphere_robust`]).
@@ -88,9 +89,9 @@ impl Default for SphereFitParams {
         Self {
             radius_min_m: 0.015,
             radius_max_m: 0.06,
-            ransac_iterations: 64,
-            max_scored_points: 256,
-            refine_iterations: 8,
+            ransac_iterations: 32,
+            max_scored_points: 128,
+            refine_iterations: 6,
             depth_residuals: true,
             seed: 0x5_0e4e,
         }
@@ -149,14 +150,13 @@ pub fn fit_sphere_robust(
             *best = Some((cost, c, r));
         }
     };
-    let as_vec = |p: &[f64; 3]| Vector3::new(p[0], p[1], p[2]);
     if let Some((c, r)) = algebraic_fit(&pts) {
         consider(c, r, &mut best);
     }
     let mut rng = Pcg64::seed_from_u64(params.seed);
     for _ in 0..params.ransac_iterations {
         let idx = [0; 4].map(|_| rng.random_range(0..n));
-        if let Some((c, r)) = sphere_through(&idx.map(|i| as_vec(&pts[i]))) {
+        if let Some((c, r)) = sphere_through(&idx.map(|i| pts[i])) {
             consider(c, r, &mut best);
         }
     }
@@ -242,11 +242,13 @@ fn residual(p: &[f64; 3], c: &[f64; 3], r: f64, kind: Residual) -> Option<(f64, 
             let t = (b - root) / a;
             // t = (b − √q)/a: ∂t/∂c = (ray − (b·ray − a·c)/√q)/a, ∂t/∂r = −r/√q;
             // the residual z − t has the opposite gradient.
-            let mut g = [0.0; 4];
-            for k in 0..3 {
-                g[k] = -(ray[k] - (b * ray[k] - a * c[k]) / root) / a;
-            }
-            g[3] = r / root;
+            let k = b / root;
+            let g = [
+                -(ray[0] * (1.0 - k) + a * c[0] / root) / a,
+                -(ray[1] * (1.0 - k) + a * c[1] / root) / a,
+                -(1.0 - k + a * c[2] / root) / a,
+                r / root,
+            ];
             Some((p[2] - t, g))
         }
     }
@@ -277,13 +279,8 @@ fn refine(
             if u.abs() >= 1.0 {
                 continue;
             }
-            let w = (1.0 - u * u).powi(2) / (sigma * sigma);
-            for a in 0..4 {
-                g[a] += w * res * j[a];
-                for b in a..4 {
-                    h[a][b] += w * j[a] * j[b];
-                }
-            }
+            let w = (1.0 - u * u) * (1.0 - u * u) / (sigma * sigma);
+            accumulate(&mut h, &mut g, &j, w, res);
         }
         if abs_res.len() < 8 {
             return None;
@@ -328,38 +325,69 @@ fn refine(
 }
 
 /// The sphere through four points, `None` when they are (nearly) coplanar.
-fn sphere_through(p: &[Vector3<f64>; 4]) -> Option<(Vector3<f64>, f64)> {
-    // |x − c|² = r² for all four ⇒ 2(pᵢ − p₀)·c = |pᵢ|² − |p₀|².
-    let rows = [p[1] - p[0], p[2] - p[0], p[3] - p[0]];
-    let a = Matrix3::from_rows(&[
-        rows[0].transpose() * 2.0,
-        rows[1].transpose() * 2.0,
-        rows[2].transpose() * 2.0,
-    ]);
-    let b = Vector3::new(
-        p[1].norm_squared() - p[0].norm_squared(),
-        p[2].norm_squared() - p[0].norm_squared(),
-        p[3].norm_squared() - p[0].norm_squared(),
-    );
-    let scale = rows.iter().map(|r| r.norm()).fold(0.0, f64::max);
-    if a.determinant().abs() < 1e-6 * (2.0 * scale).powi(3) {
+fn sphere_through(p: &[[f64; 3]; 4]) -> Option<(Vector3<f64>, f64)> {
+    // |x − c|² = r² for all four ⇒ 2(pᵢ − p₀)·c = |pᵢ|² − |p₀|², solved by Cramer's rule.
+    let sq = |q: &[f64; 3]| q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
+    let row = |i: usize| [2.0 * (p[i][0] - p[0][0]), 2.0 * (p[i][1] - p[0][1]), 2.0 * (p[i][2] - p[0][2])];
+    let (a, b, c) = (row(1), row(2), row(3));
+    let rhs = [sq(&p[1]) - sq(&p[0]), sq(&p[2]) - sq(&p[0]), sq(&p[3]) - sq(&p[0])];
+    let det3 = |x: &[f64; 3], y: &[f64; 3], z: &[f64; 3]| {
+        x[0] * (y[1] * z[2] - y[2] * z[1]) - x[1] * (y[0] * z[2] - y[2] * z[0])
+            + x[2] * (y[0] * z[1] - y[1] * z[0])
+    };
+    let det = det3(&a, &b, &c);
+    let scale = sq(&a).max(sq(&b)).max(sq(&c)).sqrt();
+    if !det.is_finite() || det.abs() < 1e-6 * scale.powi(3) {
         return None;
     }
-    let c = a.lu().solve(&b)?;
-    Some((c, (p[0] - c).norm()))
+    let col = |k: usize| {
+        let mut m = [a, b, c];
+        for (r, v) in m.iter_mut().zip(rhs) {
+            r[k] = v;
+        }
+        det3(&m[0], &m[1], &m[2]) / det
+    };
+    let center = [col(0), col(1), col(2)];
+    let r = dist(&p[0], &center);
+    Some((Vector3::new(center[0], center[1], center[2]), r))
+}
+
+/// Adds `w·jjᵀ` (upper triangle) to `h` and `w·y·j` to `g`, written out: this runs per
+/// point, and the suite runs in debug builds where loops and iterators are slow.
+fn accumulate(h: &mut [[f64; 4]; 4], g: &mut [f64; 4], j: &[f64; 4], w: f64, y: f64) {
+    let (w0, w1, w2, w3) = (w * j[0], w * j[1], w * j[2], w * j[3]);
+    h[0][0] += w0 * j[0];
+    h[0][1] += w0 * j[1];
+    h[0][2] += w0 * j[2];
+    h[0][3] += w0 * j[3];
+    h[1][1] += w1 * j[1];
+    h[1][2] += w1 * j[2];
+    h[1][3] += w1 * j[3];
+    h[2][2] += w2 * j[2];
+    h[2][3] += w2 * j[3];
+    h[3][3] += w3 * j[3];
+    g[0] += w0 * y;
+    g[1] += w1 * y;
+    g[2] += w2 * y;
+    g[3] += w3 * y;
 }
 
 /// Least-squares fit of `|x|² − 2c·x + k = 0` to all points (about their centroid).
 fn algebraic_fit(pts: &[[f64; 3]]) -> Option<(Vector3<f64>, f64)> {
-    let m = pts.iter().map(|p| Vector3::new(p[0], p[1], p[2])).sum::<Vector3<f64>>() / pts.len() as f64;
-    let mut h = Matrix4::zeros();
-    let mut g = Vector4::zeros();
+    let mut m = Vector3::zeros();
     for p in pts {
-        let q = Vector3::new(p[0], p[1], p[2]) - m;
-        let row = Vector4::new(2.0 * q.x, 2.0 * q.y, 2.0 * q.z, 1.0);
-        h += row * row.transpose();
-        g += row * q.norm_squared();
+        m += Vector3::new(p[0], p[1], p[2]);
     }
+    let m = m / pts.len() as f64;
+    let mut ha = [[0.0f64; 4]; 4];
+    let mut ga = [0.0f64; 4];
+    for p in pts {
+        let q = [p[0] - m.x, p[1] - m.y, p[2] - m.z];
+        let row = [2.0 * q[0], 2.0 * q[1], 2.0 * q[2], 1.0];
+        accumulate(&mut ha, &mut ga, &row, 1.0, q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+    }
+    let h = Matrix4::from_fn(|a, b| if a <= b { ha[a][b] } else { ha[b][a] });
+    let g = Vector4::from(ga);
     let x = h.cholesky()?.solve(&g);
     let c = Vector3::new(x[0], x[1], x[2]);
     let r2 = x[3] + c.norm_squared();

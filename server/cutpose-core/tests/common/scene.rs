@@ -12,8 +12,9 @@
 //! Depth (see [`DepthNoise`]): Gaussian noise with σ a percentage of depth, holes
 //! concentrated at depth discontinuities, mixed ("flying") pixels between foreground and
 //! background there. Pixels outside the target's neighbourhood (the box around every
-//! primitive's projection plus 24 px) get the background's exact depth: the fusion never
-//! reads them, and it keeps the suite fast.
+//! primitive's projection plus 16 px) have no depth (0): the fusion never reads them (its
+//! bands stay within 4 px of the stems, its sampler windows within 10 px of a keypoint),
+//! and it keeps the suite fast.
 //!
 //! Ground truth is exact: keypoints are the projections of the true 3D points (on the
 //! stems' axes), the cut point is the midpoint of the true A and C.
@@ -23,7 +24,7 @@
 use cutpose_core::boxes::BBox;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::depth::DepthImage;
-use cutpose_core::fusion::{PedicelObservation, Sphere};
+use cutpose_core::fusion::PedicelObservation;
 use cutpose_core::pose::direction_from_yaw_pitch_deg;
 use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use rand::{RngExt, SeedableRng};
@@ -124,35 +125,101 @@ fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64
     (a + ab * s - p).norm()
 }
 
-/// Smallest positive `t` with `t · ray` on the capsule (ray from the origin, `ray.z = 1`).
-fn hit_capsule(ray: &Vector3<f64>, c: &Capsule) -> Option<f64> {
-    let axis = c.to - c.from;
-    let length = axis.norm();
-    let u = axis / length;
-    let m = -c.from;
-    let r_perp = ray - u * ray.dot(&u);
-    let m_perp = m - u * m.dot(&u);
-    let a = r_perp.norm_squared();
-    let b = r_perp.dot(&m_perp);
-    let k = m_perp.norm_squared() - c.radius_m * c.radius_m;
-    let mut best = f64::INFINITY;
-    let disc = b * b - a * k;
-    if a > 1e-15 && disc >= 0.0 {
-        let t = (-b - disc.sqrt()) / a;
-        let s = (m + ray * t).dot(&u);
-        if t > 0.0 && (0.0..=length).contains(&s) {
-            best = t;
-        }
+// The per-pixel ray casting below is plain `f64` arithmetic on arrays, not nalgebra: the
+// suite runs in debug builds, where nalgebra's generic operators cost ~100× their release
+// time and the renderer would dominate the test.
+
+type V3 = [f64; 3];
+
+fn dot(a: &V3, b: &V3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn v3(v: &Vector3<f64>) -> V3 {
+    [v.x, v.y, v.z]
+}
+
+/// Near intersection `t` (point = `t · ray`) of a ray from the origin with a sphere.
+fn hit_sphere(ray: &V3, ray_sq: f64, center: &V3, radius: f64) -> Option<f64> {
+    let b = dot(ray, center);
+    let disc = b * b - ray_sq * (dot(center, center) - radius * radius);
+    (disc >= 0.0).then(|| (b - disc.sqrt()) / ray_sq).filter(|t| *t > 0.0)
+}
+
+/// A capsule prepared for ray casting: cylinder body plus hemispherical ends.
+#[derive(Debug, Clone, Copy)]
+struct Caster {
+    from: V3,
+    to: V3,
+    /// Unit axis.
+    axis: V3,
+    length: f64,
+    radius: f64,
+    /// `−from` split into its parts along and across the axis.
+    m_along: f64,
+    m_perp: V3,
+}
+
+impl Caster {
+    fn new(c: &Capsule) -> Self {
+        let (from, to) = (v3(&c.from), v3(&c.to));
+        let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
+        let length = dot(&d, &d).sqrt();
+        let axis = [d[0] / length, d[1] / length, d[2] / length];
+        let m = [-from[0], -from[1], -from[2]];
+        let m_along = dot(&m, &axis);
+        let m_perp = [m[0] - axis[0] * m_along, m[1] - axis[1] * m_along, m[2] - axis[2] * m_along];
+        Self { from, to, axis, length, radius: c.radius_m, m_along, m_perp }
     }
-    for end in [c.from, c.to] {
-        let cap = Sphere { center: Point3::from(end), radius_m: c.radius_m };
-        if let Some((near, _)) = cap.ray_intersections(ray)
-            && near > 0.0
-        {
-            best = best.min(near);
+
+    /// Smallest positive `t` with `t · ray` on the capsule.
+    fn hit(&self, ray: &V3, ray_sq: f64) -> Option<f64> {
+        let r_along = dot(ray, &self.axis);
+        let r_perp = [
+            ray[0] - self.axis[0] * r_along,
+            ray[1] - self.axis[1] * r_along,
+            ray[2] - self.axis[2] * r_along,
+        ];
+        let a = dot(&r_perp, &r_perp);
+        let b = dot(&r_perp, &self.m_perp);
+        let k = dot(&self.m_perp, &self.m_perp) - self.radius * self.radius;
+        let mut best = f64::INFINITY;
+        let disc = b * b - a * k;
+        if a > 1e-15 && disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / a;
+            let s = self.m_along + t * r_along;
+            if t > 0.0 && (0.0..=self.length).contains(&s) {
+                best = t;
+            }
         }
+        for end in [&self.from, &self.to] {
+            if let Some(t) = hit_sphere(ray, ray_sq, end, self.radius) {
+                best = best.min(t);
+            }
+        }
+        best.is_finite().then_some(best)
     }
-    best.is_finite().then_some(best)
+}
+
+/// Pixel box `[u0, v0, u1, v1]` that holds the projection of a sphere: the projections of
+/// its bounding cube's corners (plus a pixel), since the sphere lies inside the cube.
+fn sphere_box(camera: &CameraIntrinsics, center: &Vector3<f64>, radius: f64) -> [f64; 4] {
+    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    for corner in 0..8 {
+        let sign = |bit: i32| if corner & bit == 0 { -radius } else { radius };
+        let p = Point3::new(center.x + sign(1), center.y + sign(2), (center.z + sign(4)).max(0.01));
+        let (u, v) = camera.project(&p).unwrap_or((0.0, 0.0));
+        b = [b[0].min(u - 1.0), b[1].min(v - 1.0), b[2].max(u + 1.0), b[3].max(v + 1.0)];
+    }
+    b
+}
+
+fn union(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [a[0].min(b[0]), a[1].min(b[1]), a[2].max(b[2]), a[3].max(b[3])]
+}
+
+fn in_box(b: &[f64; 4], u: f64, v: f64) -> bool {
+    u >= b[0] && u <= b[2] && v >= b[1] && v <= b[3]
 }
 
 impl Scene {
@@ -228,60 +295,58 @@ impl Scene {
             (plane, [angle.cos(), angle.sin()], through)
         });
 
-        // Region to render: every primitive's projection, plus a margin.
-        let project = |p: &Vector3<f64>| camera.project(&Point3::from(*p)).unwrap_or((0.0, 0.0));
-        let mut lo = [f64::INFINITY; 2];
-        let mut hi = [f64::NEG_INFINITY; 2];
-        let mut grow = |p: &Vector3<f64>, r_m: f64| {
-            let (u, v) = project(p);
-            let r_px = camera.fx * r_m / (p.z - r_m).max(0.05) + 2.0;
-            lo = [lo[0].min(u - r_px), lo[1].min(v - r_px)];
-            hi = [hi[0].max(u + r_px), hi[1].max(v + r_px)];
-        };
-        grow(&fruit, radius * 1.1);
-        for c in [Some(pedicel), Some(peduncle), branch].into_iter().flatten() {
-            grow(&c.from, c.radius_m);
-            grow(&c.to, c.radius_m);
-        }
-        let margin = 24.0;
+        // Region to render: every primitive's projection, plus a margin for the sampler's
+        // windows and the bands. Outside it the depth stays 0 (invalid): the fusion never
+        // reads there.
+        let fruit_box = sphere_box(&camera, &fruit, radius);
+        let capsules: Vec<(u8, Caster, [f64; 4])> = [(2u8, Some(pedicel)), (3, Some(peduncle)), (4, branch)]
+            .into_iter()
+            .filter_map(|(k, c)| c.map(|c| (k, c)))
+            .map(|(k, c)| {
+                let b =
+                    union(sphere_box(&camera, &c.from, c.radius_m), sphere_box(&camera, &c.to, c.radius_m));
+                (k, Caster::new(&c), b)
+            })
+            .collect();
+        let all = capsules.iter().fold(fruit_box, |acc, (_, _, b)| union(acc, *b));
+        let margin = 16.0;
         let roi = [
-            (lo[0] - margin).floor().clamp(0.0, (WIDTH - 1) as f64) as usize,
-            (lo[1] - margin).floor().clamp(0.0, (HEIGHT - 1) as f64) as usize,
-            (hi[0] + margin).ceil().clamp(0.0, (WIDTH - 1) as f64) as usize,
-            (hi[1] + margin).ceil().clamp(0.0, (HEIGHT - 1) as f64) as usize,
+            (all[0] - margin).floor().clamp(0.0, (WIDTH - 1) as f64) as usize,
+            (all[1] - margin).floor().clamp(0.0, (HEIGHT - 1) as f64) as usize,
+            (all[2] + margin).ceil().clamp(0.0, (WIDTH - 1) as f64) as usize,
+            (all[3] + margin).ceil().clamp(0.0, (HEIGHT - 1) as f64) as usize,
         ];
 
-        let fruit_sphere = Sphere { center: Point3::from(fruit), radius_m: radius };
-        let background = |u: f64, v: f64, ray: &Vector3<f64>| {
-            let mut t = wall.offset / wall.normal.dot(ray);
-            if let Some((plane, dir, through)) = &leaf
-                && (u - through[0]) * dir[0] + (v - through[1]) * dir[1] > 0.0
-            {
-                t = t.min(plane.offset / plane.normal.dot(ray));
-            }
-            t
-        };
+        let fruit_c = v3(&fruit);
+        let (wall_n, wall_d) = (v3(&wall.normal), wall.offset);
+        let leaf = leaf.map(|(plane, dir, through)| (v3(&plane.normal), plane.offset, dir, through));
         let mut clean = vec![0.0f32; WIDTH * HEIGHT];
         // 0 background, 1 fruit, 2 pedicel, 3 peduncle, 4 branch.
         let mut id = vec![0u8; WIDTH * HEIGHT];
-        for v in 0..HEIGHT {
-            for u in 0..WIDTH {
+        for v in roi[1]..=roi[3] {
+            for u in roi[0]..=roi[2] {
                 let (uf, vf) = (u as f64, v as f64);
-                let ray = Vector3::new((uf - camera.cx) / camera.fx, (vf - camera.cy) / camera.fy, 1.0);
-                let mut t = background(uf, vf, &ray);
+                let ray = [(uf - camera.cx) / camera.fx, (vf - camera.cy) / camera.fy, 1.0];
+                let ray_sq = dot(&ray, &ray);
+                let mut t = wall_d / dot(&wall_n, &ray);
+                if let Some((n, d, dir, through)) = &leaf
+                    && (uf - through[0]) * dir[0] + (vf - through[1]) * dir[1] > 0.0
+                {
+                    t = t.min(d / dot(n, &ray));
+                }
                 let mut what = 0u8;
-                if (roi[0]..=roi[2]).contains(&u) && (roi[1]..=roi[3]).contains(&v) {
-                    if let Some((near, _)) = fruit_sphere.ray_intersections(&ray)
-                        && near < t
+                if in_box(&fruit_box, uf, vf)
+                    && let Some(near) = hit_sphere(&ray, ray_sq, &fruit_c, radius)
+                    && near < t
+                {
+                    (t, what) = (near, 1);
+                }
+                for (k, caster, b) in &capsules {
+                    if in_box(b, uf, vf)
+                        && let Some(hit) = caster.hit(&ray, ray_sq)
+                        && hit < t
                     {
-                        (t, what) = (near, 1);
-                    }
-                    for (k, c) in [(2u8, Some(pedicel)), (3, Some(peduncle)), (4, branch)] {
-                        if let Some(hit) = c.and_then(|c| hit_capsule(&ray, &c))
-                            && hit < t
-                        {
-                            (t, what) = (hit, k);
-                        }
+                        (t, what) = (hit, *k);
                     }
                 }
                 clean[v * WIDTH + u] = t as f32;
@@ -302,7 +367,7 @@ impl Scene {
                         continue;
                     }
                     let other = clean[y as usize * WIDTH + x as usize];
-                    if (other - z).abs() > 0.01 && (other - z).abs() > (best - z).abs() {
+                    if other > 0.0 && (other - z).abs() > 0.01 && (other - z).abs() > (best - z).abs() {
                         best = other;
                     }
                 }
@@ -324,7 +389,7 @@ impl Scene {
             }
         }
         let uv = |p: &Vector3<f64>| {
-            let (u, v) = project(p);
+            let (u, v) = camera.project(&Point3::from(*p)).unwrap_or((0.0, 0.0));
             [u, v]
         };
         for p in [uv(&calyx), uv(&abscission)] {
