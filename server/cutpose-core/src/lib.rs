@@ -15,16 +15,27 @@
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
 //! - [`fusion`] — depth fusion: keypoints → robust 3D pedicel (sphere + line fits).
 //! - [`frame`], [`target`] — what pipelines take and return.
+//! - [`grape`] — grape pipeline P2: ROI segmentation, region depth, fallbacks, temporal filters.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
+//! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
+//! - [`track`] — targets tracked across the frames of a stream, with filtered cut points.
 
 pub mod boxes;
 pub mod camera;
+pub mod decode;
 pub mod depth;
 pub mod engine;
+pub mod eval;
 pub mod formats;
 pub mod frame;
 pub mod fusion;
+pub mod grape;
+pub mod pipeline;
 pub mod pose;
+pub mod preprocess;
 pub mod pyliteral;
 pub mod target;
+pub mod temporal;
+pub mod testing;
+pub mod track;

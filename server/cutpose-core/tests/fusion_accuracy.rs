@@ -112,7 +112,7 @@ fn stats(outcomes: &[Option<Outcome>], hidden: Option<bool>) -> Stats {
         .iter()
         .enumerate()
         // Scene s hides its calyx when s % 3 == 0; failed targets keep their group by index.
-        .filter(|(s, _)| hidden.is_none_or(|h| (*s as u64 % 3 == 0) == h))
+        .filter(|(s, _)| hidden.is_none_or(|h| (*s as u64).is_multiple_of(3) == h))
         .map(|(_, o)| o)
         .collect();
     let ok: Vec<Outcome> = group.iter().filter_map(|o| **o).collect();

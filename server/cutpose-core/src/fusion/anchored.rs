@@ -18,7 +18,8 @@ use rand_pcg::Pcg64;
 
 use super::pixels::BandPixel;
 
-/// Indices of the vertices: calyx, abscission, branch point.
+/// Indices of the vertices: calyx, abscission, branch point for P1's pedicel and peduncle;
+/// a lone stem (P2) uses the first two as its ends.
 pub(crate) const CALYX: usize = 0;
 /// See [`CALYX`].
 pub(crate) const ABSCISSION: usize = 1;
@@ -74,6 +75,9 @@ pub(crate) struct AnchoredFit {
     pub inliers: Vec<usize>,
     /// Bounded robust cost of all band pixels and priors (for comparing hypotheses).
     pub cost: f64,
+    /// `1.4826 · median |r|` of the stem pixels' normalised residuals: how far the noise
+    /// model's sigma is from the noise seen (1 when it fits).
+    pub robust_residual_scale: f64,
 }
 
 /// What the fit needs besides the bands.
@@ -265,7 +269,15 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
     let cost = evaluate(bands, &prepared, setup, &w, &mut residuals);
     let inliers =
         residuals.iter().map(|o| o.iter().filter(|(_, r, on)| *on && r.abs() < 3.0).count()).collect();
-    Some(AnchoredFit { w, covariance, inliers, cost })
+    let mut abs_r: Vec<f64> =
+        residuals.iter().flatten().filter(|(_, _, on)| *on).map(|(_, r, _)| r.abs()).collect();
+    let robust_residual_scale = if abs_r.is_empty() {
+        1.0
+    } else {
+        let mid = abs_r.len() / 2;
+        1.4826 * *abs_r.select_nth_unstable_by(mid, f64::total_cmp).1
+    };
+    Some(AnchoredFit { w, covariance, inliers, cost, robust_residual_scale })
 }
 
 /// Fills `out` with every band pixel's residuals at `w` and returns the bounded robust
@@ -319,6 +331,48 @@ fn evaluate(
 fn observe(p: &Px, offset_m: f64) -> Obs {
     let z_axis = p.z_m + offset_m;
     Obs { lambda: p.lambda, y: 1.0 / z_axis, sigma: p.sigma_m / (z_axis * z_axis) }
+}
+
+/// Stem radius from its width in the image: feet of a stem's pixels spread evenly over
+/// `[−r, r]`, so `r ≈ 2 · mean |perp|`. Only pixels off the fruit count (next to the fruit
+/// the band also holds fruit surface), and away from the segment's ends.
+pub(crate) fn stem_radius_m(pixels: &[BandPixel], focal_px: f64, default_m: f64) -> f64 {
+    // Away from the ends too: the joints (knuckle, branch) are thicker.
+    let off_fruit: Vec<&BandPixel> =
+        pixels.iter().filter(|p| p.fruit_z_m.is_none() && (0.15..=0.85).contains(&p.lambda)).collect();
+    if off_fruit.len() < 6 {
+        return default_m;
+    }
+    let n = off_fruit.len() as f64;
+    let mean_perp = off_fruit.iter().map(|p| p.perp_px.abs()).sum::<f64>() / n;
+    let mean_z = off_fruit.iter().map(|p| p.z_m).sum::<f64>() / n;
+    (2.0 * mean_perp * mean_z / focal_px).clamp(0.0005, 0.006)
+}
+
+/// Variances of the direction of vertex 0 → vertex 1 (rad², RMS over its two tangent axes)
+/// and of their midpoint (m², 3D) from the covariance of the inverse depths, by central
+/// differences.
+pub(crate) fn propagate(w: &[f64; 3], covariance: &Matrix3<f64>, rays: &[Vector3<f64>; 3]) -> (f64, f64) {
+    let eval = |w: &[f64; 3]| {
+        let c = rays[CALYX] / w[CALYX];
+        let a = rays[ABSCISSION] / w[ABSCISSION];
+        ((a - c).normalize(), (a + c) * 0.5)
+    };
+    let mut jd = Matrix3::zeros();
+    let mut jo = Matrix3::zeros();
+    for k in 0..2 {
+        let h = 1e-6 * w[k];
+        let (mut plus, mut minus) = (*w, *w);
+        plus[k] += h;
+        minus[k] -= h;
+        let (dp, op) = eval(&plus);
+        let (dm, om) = eval(&minus);
+        jd.set_column(k, &((dp - dm) / (2.0 * h)));
+        jo.set_column(k, &((op - om) / (2.0 * h)));
+    }
+    let dir = (jd * covariance * jd.transpose()).trace();
+    let pos = (jo * covariance * jo.transpose()).trace();
+    (dir.max(0.0), pos.max(0.0))
 }
 
 /// MSAC line `y(λ) = y0 + (y1 − y0)·λ` through the observations; with an `anchor` (a prior

@@ -36,6 +36,8 @@
 //! - [`stem`] — the same machinery for the grape pipeline's stem direction (P2).
 //! - `pixels` — gathering band and fruit pixels; `anchored` — the ray-anchored band fit.
 
+#![warn(missing_docs)]
+
 mod anchored;
 pub mod line;
 pub mod pedicel;
@@ -53,7 +55,7 @@ use crate::depth::{DepthImage, DepthSampling};
 
 pub use line::{LineFit, LineFitParams, fit_line_robust, keypoint_plane_normal};
 pub use sphere::{RayPrior, Sphere, SphereFit, SphereFitParams, fit_sphere_robust};
-pub use stem::{FusedStem, StemFusionParams, fuse_stem};
+pub use stem::{FusedStem, StemFusionParams, fit_stem_points, fuse_stem};
 
 /// Which depth fusion lifts the keypoints (`depth_fusion = "sample" | "fit"`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

@@ -15,12 +15,14 @@
 //!
 //! The hypotheses' probabilities also widen the reported uncertainty by their spread.
 
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
-use super::anchored::{ABSCISSION, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored};
-use super::pixels::{BandPixel, Segment2, fruit_points, gather_band};
+use super::anchored::{
+    ABSCISSION, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored, propagate, stem_radius_m,
+};
+use super::pixels::{Segment2, fruit_points, gather_band};
 use super::sample::sample_keypoint;
 use super::sphere::{RayPrior, SphereFit, fit_sphere_robust};
 use super::{
@@ -357,47 +359,6 @@ fn calyx_priors(
         let grad = nalgebra::Vector4::new(gc.x, gc.y, gc.z, 0.0);
         vec![(CalyxHypothesis::Rim, Some(prior(t, grad, miss_m.powi(2) + s.radius_m.powi(2) * 0.01)))]
     }
-}
-
-/// Stem radius from its width in the image: feet of a stem's pixels spread evenly over
-/// `[−r, r]`, so `r ≈ 2 · mean |perp|`. Only pixels off the fruit count (next to the fruit
-/// the band also holds fruit surface), and away from the segment's ends.
-fn stem_radius_m(pixels: &[BandPixel], focal_px: f64, default_m: f64) -> f64 {
-    // Away from the ends too: the joints (knuckle, branch) are thicker.
-    let off_fruit: Vec<&BandPixel> =
-        pixels.iter().filter(|p| p.fruit_z_m.is_none() && (0.15..=0.85).contains(&p.lambda)).collect();
-    if off_fruit.len() < 6 {
-        return default_m;
-    }
-    let n = off_fruit.len() as f64;
-    let mean_perp = off_fruit.iter().map(|p| p.perp_px.abs()).sum::<f64>() / n;
-    let mean_z = off_fruit.iter().map(|p| p.z_m).sum::<f64>() / n;
-    (2.0 * mean_perp * mean_z / focal_px).clamp(0.0005, 0.006)
-}
-
-/// Variances of the direction (rad², RMS over its two tangent axes) and of the cut point
-/// (m², 3D) from the covariance of the inverse depths, by central differences.
-fn propagate(w: &[f64; 3], covariance: &Matrix3<f64>, rays: &[Vector3<f64>; 3]) -> (f64, f64) {
-    let eval = |w: &[f64; 3]| {
-        let c = rays[CALYX] / w[CALYX];
-        let a = rays[ABSCISSION] / w[ABSCISSION];
-        ((a - c).normalize(), (a + c) * 0.5)
-    };
-    let mut jd = Matrix3::zeros();
-    let mut jo = Matrix3::zeros();
-    for k in 0..2 {
-        let h = 1e-6 * w[k];
-        let (mut plus, mut minus) = (*w, *w);
-        plus[k] += h;
-        minus[k] -= h;
-        let (dp, op) = eval(&plus);
-        let (dm, om) = eval(&minus);
-        jd.set_column(k, &((dp - dm) / (2.0 * h)));
-        jo.set_column(k, &((op - om) / (2.0 * h)));
-    }
-    let dir = (jd * covariance * jd.transpose()).trace();
-    let pos = (jo * covariance * jo.transpose()).trace();
-    (dir.max(0.0), pos.max(0.0))
 }
 
 /// The reasons a target is unreliable, joined, or `None`.

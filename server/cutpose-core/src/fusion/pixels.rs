@@ -276,6 +276,6 @@ mod tests {
         let mut s: Vec<f64> = (0..30).map(|k| 0.40 + 0.001 * k as f64).collect();
         s.extend((0..20).map(|k| 0.80 + 0.001 * k as f64));
         let (lo, hi) = densest_layer(&mut s, 0.12).expect("layer");
-        assert!(lo <= 0.40 && hi >= 0.429 && hi < 0.8);
+        assert!(lo <= 0.40 && (0.429..0.8).contains(&hi));
     }
 }

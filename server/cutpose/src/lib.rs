@@ -1,0 +1,27 @@
+//! The cutpose service: the command line, the transports and batch scoring over the pure
+//! pipelines of `cutpose-core` and the ONNX Runtime engine of `cutpose-engine`.
+//!
+//! # Layout
+//! - [`cli`] — the clap command line, converted to plain configs.
+//! - [`service`] — the transport-neutral service value (frame in, cut poses out).
+//! - [`error`] — its one error kind; mapped to HTTP in [`http`] and to gRPC in [`grpc`].
+//! - [`input`] — frames from bytes: images, depth, intrinsics.
+//! - [`http`] — the axum transport (with KServe v2 under `/v2`).
+//! - [`grpc`] — the tonic transport: `cutpose.v1`, KServe v2 `inference`, health, reflection.
+//! - [`kserve`] — the KServe v2 / Open Inference Protocol, shared by both transports.
+//! - [`metrics`] — Prometheus series.
+//! - [`serve`] — wiring: load the repository, bind, serve, shut down.
+//! - [`models_cmd`] — `models list` / `models check`.
+//! - [`score`] — batch scoring of image folders.
+
+pub mod cli;
+pub mod error;
+pub mod grpc;
+pub mod http;
+pub mod input;
+pub mod kserve;
+pub mod metrics;
+pub mod models_cmd;
+pub mod score;
+pub mod serve;
+pub mod service;
