@@ -13,6 +13,7 @@
 //! - [`preprocess`] — Ultralytics letterbox, mmdeploy resize, RTMPose crop affine.
 //! - [`decode`] — raw model outputs → detections, masks, keypoints.
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
+//! - [`fusion`] — depth fusion: keypoints → robust 3D pedicel (sphere + line fits).
 //! - [`frame`], [`target`] — what pipelines take and return.
 //! - [`grape`] — grape pipeline P2: ROI segmentation, region depth, fallbacks, temporal filters.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
@@ -28,6 +29,7 @@ pub mod engine;
 pub mod eval;
 pub mod formats;
 pub mod frame;
+pub mod fusion;
 pub mod grape;
 pub mod pipeline;
 pub mod pose;
