@@ -347,6 +347,9 @@ pub fn process_frame(
                 params.keypoint_threshold = t;
             }
             params.base_from_camera = base;
+            if let Some(mode) = &opts.depth_fusion {
+                params.depth_fusion = mode.parse().map_err(ServiceError::Invalid)?;
+            }
             run_tomato(&frame, &tm, &params, engine, &mut timings)?
         }
         "grape" => {

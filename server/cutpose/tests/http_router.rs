@@ -140,7 +140,9 @@ async fn good_frame_returns_a_cut_pose_with_timings() {
     assert_eq!(t["class"], "tomato");
     assert_eq!(t["bbox"], serde_json::json!([260.0, 100.0, 380.0, 340.0]));
     let pose = &t["cut_pose"];
-    assert!(pose["position"][2].as_f64().is_some_and(|z| (z - 0.5).abs() < 1e-6), "{pose}");
+    // A flat wall at 0.5 m (no fruit to fit): the cut point lies on it, within the fit's noise.
+    assert!(pose["position"][2].as_f64().is_some_and(|z| (z - 0.5).abs() < 5e-3), "{pose}");
+    assert_eq!(pose["method"], "keypoints-fit");
     assert!(json["timings_ms"]["infer:det"].is_number());
     assert_eq!(json["models"]["keypoints"], "kp");
 }

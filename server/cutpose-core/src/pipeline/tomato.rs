@@ -13,11 +13,11 @@ use super::detect::input_name;
 use super::{DetectorRun, PipelineError, Timings, detect_batch};
 use crate::boxes::NmsParams;
 use crate::decode::{Object, decode_simcc};
-use crate::depth::{BackgroundGuard, DepthSampling};
 use crate::engine::{Engine, Tensor};
 use crate::formats::{ModelFormat, ModelSpec, Preprocessing};
 use crate::frame::Frame;
-use crate::pose::CutPose;
+use crate::fusion::{DepthFusion, FruitMask, FusionParams, PedicelObservation, fuse_pedicel};
+use crate::pose::{CutPose, frame_from_direction};
 use crate::preprocess::Crop;
 use crate::target::{Keypoint, Target};
 
@@ -45,10 +45,10 @@ pub struct TomatoParams {
     pub keypoint_threshold: f32,
     /// RTMPose crop padding (1.25).
     pub crop_padding: f64,
-    /// Depth sampling at keypoints.
-    pub sampling: DepthSampling,
-    /// How far behind the fruit surface a pedicel depth sample may lie, metres.
-    pub behind_fruit_m: f32,
+    /// How the keypoints are lifted to 3D (`fit` by default; `sample` for comparison).
+    pub depth_fusion: DepthFusion,
+    /// Constants of the fusion stage.
+    pub fusion: FusionParams,
     /// Also return every pose in the robot base frame.
     pub base_from_camera: Option<Isometry3<f64>>,
 }
@@ -62,8 +62,8 @@ impl TomatoParams {
             nms: models.detector.nms,
             keypoint_threshold: kp_threshold,
             crop_padding: 1.25,
-            sampling: DepthSampling::default(),
-            behind_fruit_m: 0.08,
+            depth_fusion: DepthFusion::default(),
+            fusion: FusionParams::default(),
             base_from_camera: None,
         }
     }
@@ -283,42 +283,81 @@ fn build_target(
             Some(_) => {}
         }
     }
-    // Guard against thin stems reading the background: the fruit surface (its centre
-    // keypoint, or the box centre) is the reference.
-    let fruit_uv = target.keypoints.get(ifruit).map_or_else(
-        || {
-            let (cx, cy) = d.bbox.center();
-            [f64::from(cx), f64::from(cy)]
-        },
-        |k| k.uv,
-    );
-    let fruit_z = params.sampling.sample(depth, fruit_uv[0], fruit_uv[1], None);
-    let guard = fruit_z.map(|z| BackgroundGuard { reference_m: z, behind_m: params.behind_fruit_m });
-    for k in &mut target.keypoints {
-        if k.score >= f64::from(params.keypoint_threshold)
-            && let Some(z) = params.sampling.sample(depth, k.uv[0], k.uv[1], guard)
-        {
-            let p = camera.deproject(k.uv[0], k.uv[1], f64::from(z));
+    let mask = object.mask.as_ref().map(|m| FruitMask {
+        left_px: m.x0,
+        top_px: m.y0,
+        width_px: m.w,
+        height_px: m.h,
+        inside: (0..m.h)
+            .flat_map(|y| (0..m.w).map(move |x| (x, y)))
+            .map(|(x, y)| m.get(m.x0 + x, m.y0 + y))
+            .collect(),
+    });
+    let kp = |i: usize| target.keypoints.get(i);
+    let usable = |i: usize| kp(i).filter(|k| k.score >= f64::from(params.keypoint_threshold)).map(|k| k.uv);
+    let [ib, _, _, _] = *roles;
+    let obs = PedicelObservation {
+        branch_uv: usable(ib),
+        abscission_uv: target.keypoints[ia].uv,
+        calyx_uv: target.keypoints[ic].uv,
+        fruit_center_uv: usable(ifruit),
+        scores: [ib, ia, ic, ifruit].map(|i| kp(i).map_or(0.0, |k| k.score)),
+        bbox: d.bbox,
+        mask,
+    };
+    let fused = match fuse_pedicel(depth, camera, &obs, params.depth_fusion, &params.fusion) {
+        Ok(f) => f,
+        Err(e) => {
+            target.reason = Some(e.to_string());
+            return target;
+        }
+    };
+    let finite = |p: &Point3<f64>| p.iter().all(|v| v.is_finite());
+    for (i, p) in [
+        (ia, Some(fused.abscission)),
+        (ic, Some(fused.calyx)),
+        (ib, fused.branch),
+        (ifruit, fused.fruit_center),
+    ] {
+        if let (Some(k), Some(p)) = (target.keypoints.get_mut(i), p.filter(finite)) {
             k.xyz = Some([p.x, p.y, p.z]);
         }
     }
-    let (Some(a), Some(c)) = (target.keypoints[ia].xyz, target.keypoints[ic].xyz) else {
-        let which = if target.keypoints[ia].xyz.is_none() { "abscission" } else { "calyx" };
-        target.reason = Some(format!("no valid depth near keypoint '{which}'"));
-        return target;
-    };
-    match CutPose::from_pedicel(&Point3::from(a), &Point3::from(c), "keypoints-sample") {
-        Ok(pose) => {
-            let pose = match &params.base_from_camera {
-                Some(t) => pose.with_base(t),
-                None => pose,
-            };
-            if pose.is_finite() {
-                target.cut_pose = Some(pose);
-            } else {
-                target.reason = Some("cut pose is not finite".to_string());
+    if let Some(sphere) =
+        fused.fruit.filter(|s| finite(&s.center) && s.radius_m.is_finite() && s.center.z > 0.0)
+    {
+        target.extra.insert("fruit_radius_mm".into(), serde_json::json!(sphere.radius_m * 1e3));
+        target.extra.insert(
+            "fruit_radius_px".into(),
+            serde_json::json!(sphere.radius_m * camera.fx / sphere.center.z),
+        );
+        target.extra.insert(
+            "fruit_center_m".into(),
+            serde_json::json!([sphere.center.x, sphere.center.y, sphere.center.z]),
+        );
+    }
+    if let Some(hidden) = fused.calyx_hidden {
+        target.extra.insert("calyx_hidden".into(), serde_json::json!(hidden));
+    }
+    let pose = frame_from_direction(&fused.direction).map(|r| {
+        let mut pose = CutPose::new(&fused.cut_point, &r, fused.method);
+        pose.pedicel_length_m = Some((fused.abscission - fused.calyx).norm());
+        pose.direction_std_deg = Some(fused.direction_std_deg);
+        pose.position_std_m = Some(fused.position_std_m);
+        pose.support_px = Some(fused.support_px);
+        match &params.base_from_camera {
+            Some(t) => pose.with_base(t),
+            None => pose,
+        }
+    });
+    match pose {
+        Ok(pose) if pose.is_finite() && finite(&fused.cut_point) => {
+            target.cut_pose = Some(pose);
+            if let Some(why) = fused.unreliable {
+                target.reason = Some(format!("unreliable: {why}"));
             }
         }
+        Ok(_) => target.reason = Some("cut pose is not finite".to_string()),
         Err(e) => target.reason = Some(e.to_string()),
     }
     target
@@ -405,7 +444,10 @@ mod tests {
         let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
         let engine = FakeEngine::new().with_model("det", fake_detector).with_model("kp", fake_simcc);
         let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
-        let params = TomatoParams::for_models(&models);
+        // The plain slanted plane has no fruit to fit a sphere to: this checks the plumbing
+        // with the window sampler; the fit's accuracy is the accuracy suite's business.
+        let mut params = TomatoParams::for_models(&models);
+        params.depth_fusion = DepthFusion::Sample;
         let mut t = Timings::default();
         let targets = run_tomato(&frame(), &models, &params, &engine, &mut t).expect("runs");
         assert_eq!(targets.len(), 1);

@@ -25,12 +25,14 @@ fn camera() -> pb::CameraIntrinsics {
     pb::CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: Some(0.001) }
 }
 
+/// A frame of a flat wall at `depth_mm`. It asks for the window sampler: these tests check
+/// the transport and the tracker to the micrometre, and a wall has no fruit for the fit.
 fn frame(depth_mm: u16) -> pb::FrameRequest {
     pb::FrameRequest {
         rgb: rgb_png(),
         depth: depth_png(depth_mm),
         camera: Some(camera()),
-        options: None,
+        options: Some(pb::FrameOptions { depth_fusion: Some("sample".to_string()), ..Default::default() }),
         timestamp_s: None,
     }
 }
