@@ -193,10 +193,18 @@ fn resample_rows(
                 continue;
             }
             let (c0, c1) = (tx.i0 * 3, tx.i1 * 3);
+            // A tap of weight 0 is skipped: at scale 1 (a 640×480 frame into a 640×640
+            // letterbox) every pixel is a plain copy, one load per channel.
+            let (one_col, one_row) = (tx.w1 == 0.0, ty.w1 == 0.0);
             let px = |c: usize| -> f32 {
-                let top = f32::from(raw[r0 + c0 + c]) * tx.w0 + f32::from(raw[r0 + c1 + c]) * tx.w1;
-                let bottom = f32::from(raw[r1 + c0 + c]) * tx.w0 + f32::from(raw[r1 + c1 + c]) * tx.w1;
-                top * ty.w0 + bottom * ty.w1
+                let row = |r: usize| {
+                    if one_col {
+                        f32::from(raw[r + c0 + c]) * tx.w0
+                    } else {
+                        f32::from(raw[r + c0 + c]) * tx.w0 + f32::from(raw[r + c1 + c]) * tx.w1
+                    }
+                };
+                if one_row { row(r0) * ty.w0 } else { row(r0) * ty.w0 + row(r1) * ty.w1 }
             };
             o0[x] = px(sc[0]) * norm.mul[0] + norm.add[0];
             o1[x] = px(sc[1]) * norm.mul[1] + norm.add[1];
