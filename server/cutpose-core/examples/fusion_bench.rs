@@ -25,8 +25,9 @@ fn main() {
     let no_branch = std::env::var("NO_BRANCH").is_ok();
     if let Some(k) = args.iter().position(|a| a == "--dump") {
         let percent: f64 = args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(1.0);
+        let base: u64 = std::env::var("SEED_BASE").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
         for s in 0..150u64 {
-            let mut scene = Scene::generate(1000 + s, s % 3 == 0);
+            let mut scene = Scene::generate(base + s, s % 3 == 0);
             if no_branch {
                 scene.obs.branch_uv = None;
             }

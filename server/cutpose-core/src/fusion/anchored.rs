@@ -18,6 +18,9 @@ use rand_pcg::Pcg64;
 
 use super::pixels::BandPixel;
 
+/// A band pixel within this many sigmas of the fruit's surface is taken as fruit.
+const FRUIT_EXPLAINS: f64 = 2.0;
+
 /// Indices of the vertices: calyx, abscission, branch point for P1's pedicel and peduncle;
 /// a lone stem (P2) uses the first two as its ends.
 pub(crate) const CALYX: usize = 0;
@@ -313,9 +316,11 @@ fn evaluate(
             let o = observe(p, offset);
             let predicted = (1.0 - o.lambda) * w[i] + o.lambda * w[j];
             let r_line = (o.y - predicted) / o.sigma;
+            // A pixel the fruit's surface explains is the fruit's: a stem line that runs
+            // along the fruit's surface must not claim it (that line would be the fruit).
             let (r_eff, on_line) = match p.fruit_r {
                 Some(rf) if band.occluded_by_fruit => (rf, false),
-                Some(rf) if rf.abs() < r_line.abs() => (rf, false),
+                Some(rf) if rf.abs() < FRUIT_EXPLAINS || rf.abs() < r_line.abs() => (rf, false),
                 _ => (r_line, true),
             };
             cost += (r_eff * r_eff).min(c2);

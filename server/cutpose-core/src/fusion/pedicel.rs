@@ -23,7 +23,7 @@ use super::anchored::{
     ABSCISSION, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored, propagate, stem_radius_m,
 };
 use super::pixels::{Segment2, fruit_points, gather_band};
-use super::sample::sample_keypoint;
+use super::sample::{fruit_guard, sample_fruit, sample_keypoint};
 use super::sphere::{RayPrior, SphereFit, fit_sphere_robust};
 use super::{
     FusedPedicel, FusionDiagnostics, FusionError, FusionParams, METHOD_FIT, PedicelObservation, usable,
@@ -107,7 +107,10 @@ pub(crate) fn fit_pedicel(
     };
 
     // 3. The depth gate around the target, and the fallback calyx depth without a fruit.
-    let sampled_calyx = sample_keypoint(depth, camera, obs.calyx_uv, &params.sampling, None);
+    // (Sampled behind the same guard as the `sample` fusion: a thin stem often shows the
+    // background.)
+    let guard = fruit_guard(sample_fruit(depth, camera, obs, params).as_ref(), params);
+    let sampled_calyx = sample_keypoint(depth, camera, obs.calyx_uv, &params.sampling, guard);
     let gate = match &sphere_fit {
         Some(fit) => {
             let s = fit.sphere;
@@ -118,7 +121,7 @@ pub(crate) fn fit_pedicel(
         }
         None => {
             let sampled_abscission =
-                sample_keypoint(depth, camera, obs.abscission_uv, &params.sampling, None);
+                sample_keypoint(depth, camera, obs.abscission_uv, &params.sampling, guard);
             let zs: Vec<f64> =
                 [sampled_calyx, sampled_abscission].iter().flatten().map(|s| s.point.z).collect();
             if zs.is_empty() {

@@ -53,6 +53,28 @@ pub fn sample_keypoint(
     None
 }
 
+/// The fruit's front surface: the fruit-centre keypoint (else the box centre) sampled.
+pub(crate) fn sample_fruit(
+    depth: &DepthImage,
+    camera: &CameraIntrinsics,
+    obs: &PedicelObservation,
+    params: &FusionParams,
+) -> Option<KeypointSample> {
+    let fruit_uv = usable(depth, obs.fruit_center_uv).unwrap_or_else(|| {
+        let (x, y) = obs.bbox.center();
+        [f64::from(x), f64::from(y)]
+    });
+    usable(depth, Some(fruit_uv)).and_then(|uv| sample_keypoint(depth, camera, uv, &params.sampling, None))
+}
+
+/// The background guard referenced on the fruit's front surface.
+pub(crate) fn fruit_guard(fruit: Option<&KeypointSample>, params: &FusionParams) -> Option<BackgroundGuard> {
+    fruit.map(|f| BackgroundGuard {
+        reference_m: f.point.z as f32,
+        behind_m: params.background_behind_m as f32,
+    })
+}
+
 /// The `sample` fusion of one target.
 pub fn sample_pedicel(
     depth: &DepthImage,
@@ -61,17 +83,8 @@ pub fn sample_pedicel(
     params: &FusionParams,
 ) -> Result<FusedPedicel, FusionError> {
     let sampling = &params.sampling;
-    // The fruit's front surface is the reference of the background guard.
-    let fruit_uv = usable(depth, obs.fruit_center_uv).unwrap_or_else(|| {
-        let (x, y) = obs.bbox.center();
-        [f64::from(x), f64::from(y)]
-    });
-    let fruit =
-        usable(depth, Some(fruit_uv)).and_then(|uv| sample_keypoint(depth, camera, uv, sampling, None));
-    let guard = fruit.map(|f| BackgroundGuard {
-        reference_m: f.point.z as f32,
-        behind_m: params.background_behind_m as f32,
-    });
+    let fruit = sample_fruit(depth, camera, obs, params);
+    let guard = fruit_guard(fruit.as_ref(), params);
     let lift = |keypoint: usize, uv: [f64; 2]| {
         sample_keypoint(depth, camera, uv, sampling, guard)
             .ok_or(FusionError::NoDepth { keypoint: KEYPOINT_NAMES[keypoint] })

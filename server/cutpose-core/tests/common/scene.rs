@@ -59,6 +59,8 @@ pub struct DepthNoise {
     pub sigma_frac: f64,
     /// Probability of a hole at a depth-discontinuity pixel.
     pub hole_edge_prob: f64,
+    /// Probability of a hole within two pixels of a discontinuity.
+    pub hole_near_edge_prob: f64,
     /// Probability of a hole elsewhere.
     pub hole_base_prob: f64,
     /// Probability that a discontinuity pixel that is not a hole mixes the two depths.
@@ -69,7 +71,13 @@ impl DepthNoise {
     /// RealSense-like: σ = `percent` % of depth, holes at discontinuities (≈ 6 % of the
     /// target's box), some mixed pixels.
     pub fn realsense(percent: f64) -> Self {
-        Self { sigma_frac: percent / 100.0, hole_edge_prob: 0.45, hole_base_prob: 0.01, flying_prob: 0.25 }
+        Self {
+            sigma_frac: percent / 100.0,
+            hole_edge_prob: 0.7,
+            hole_near_edge_prob: 0.45,
+            hole_base_prob: 0.04,
+            flying_prob: 0.25,
+        }
     }
 }
 
@@ -95,6 +103,7 @@ pub struct Scene {
     pub roi: [usize; 4],
     clean: Vec<f32>,
     edge: Vec<bool>,
+    near_edge: Vec<bool>,
     /// For each edge pixel, the depth across the discontinuity.
     across: Vec<f32>,
 }
@@ -378,6 +387,19 @@ impl Scene {
             }
         }
 
+        // Two pixels around the discontinuities: holes cluster there too.
+        let mut near_edge = vec![false; WIDTH * HEIGHT];
+        for v in roi[1]..=roi[3] {
+            for u in roi[0]..=roi[2] {
+                if edge[v * WIDTH + u] {
+                    continue;
+                }
+                let (u0, u1) = (u.saturating_sub(2), (u + 2).min(WIDTH - 1));
+                let (v0, v1) = (v.saturating_sub(2), (v + 2).min(HEIGHT - 1));
+                near_edge[v * WIDTH + u] = (v0..=v1).any(|y| (u0..=u1).any(|x| edge[y * WIDTH + x]));
+            }
+        }
+
         // The detector box: the visible fruit and pedicel, and both keypoints.
         let (mut bx, mut by) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
         for v in roi[1]..=roi[3] {
@@ -417,7 +439,7 @@ impl Scene {
             pedicel_radius_m: pedicel_radius,
             pedicel_length_m: pedicel_length,
         };
-        Self { camera, truth, obs, roi, clean, edge, across }
+        Self { camera, truth, obs, roi, clean, edge, near_edge, across }
     }
 
     /// The depth image under `noise`, seeded.
@@ -428,7 +450,13 @@ impl Scene {
             for u in self.roi[0]..=self.roi[2] {
                 let k = v * WIDTH + u;
                 let mut z = f64::from(depth[k]);
-                let hole_prob = if self.edge[k] { noise.hole_edge_prob } else { noise.hole_base_prob };
+                let hole_prob = if self.edge[k] {
+                    noise.hole_edge_prob
+                } else if self.near_edge[k] {
+                    noise.hole_near_edge_prob
+                } else {
+                    noise.hole_base_prob
+                };
                 if rng.random::<f64>() < hole_prob {
                     depth[k] = 0.0;
                     continue;
