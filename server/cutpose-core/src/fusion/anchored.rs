@@ -76,6 +76,8 @@ pub(crate) struct AnchoredFit {
     pub covariance: Matrix3<f64>,
     /// Inlier pixels per band.
     pub inliers: Vec<usize>,
+    /// Per band, per pixel: whether the stem explains it within 3 sigmas.
+    pub inlier_mask: Vec<Vec<bool>>,
     /// Bounded robust cost of all band pixels and priors (for comparing hypotheses).
     pub cost: f64,
     /// `1.4826 · median |r|` of the stem pixels' normalised residuals: how far the noise
@@ -270,8 +272,9 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         }
     }
     let cost = evaluate(bands, &prepared, setup, &w, &mut residuals);
-    let inliers =
-        residuals.iter().map(|o| o.iter().filter(|(_, r, on)| *on && r.abs() < 3.0).count()).collect();
+    let inlier_mask: Vec<Vec<bool>> =
+        residuals.iter().map(|o| o.iter().map(|(_, r, on)| *on && r.abs() < 3.0).collect()).collect();
+    let inliers = inlier_mask.iter().map(|m| m.iter().filter(|i| **i).count()).collect();
     let mut abs_r: Vec<f64> =
         residuals.iter().flatten().filter(|(_, _, on)| *on).map(|(_, r, _)| r.abs()).collect();
     let robust_residual_scale = if abs_r.is_empty() {
@@ -280,7 +283,7 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         let mid = abs_r.len() / 2;
         1.4826 * *abs_r.select_nth_unstable_by(mid, f64::total_cmp).1
     };
-    Some(AnchoredFit { w, covariance, inliers, cost, robust_residual_scale })
+    Some(AnchoredFit { w, covariance, inliers, inlier_mask, cost, robust_residual_scale })
 }
 
 /// Fills `out` with every band pixel's residuals at `w` and returns the bounded robust

@@ -124,6 +124,10 @@ pub struct FusionParams {
     /// One-sigma distance of the calyx from the fitted sphere, metres (default 0.001): real
     /// fruit are not spheres and the calyx sits in a shallow dimple.
     pub calyx_model_sigma_m: f64,
+    /// One-sigma error of the stem model at each end of the pedicel, metres (default 0.0003):
+    /// the surface-to-axis correction and the joints' shapes are approximate. Added to the
+    /// reported uncertainty only; on noiseless depth it is what remains.
+    pub stem_model_sigma_m: f64,
     /// Depth-noise floor, metres (default 0.0005): the noise is otherwise measured on the
     /// fruit (as a fraction of depth); this keeps thresholds sane on noiseless depth.
     pub min_depth_sigma_m: f64,
@@ -169,6 +173,7 @@ impl Default for FusionParams {
             fruit_min_points: 60,
             fruit_center_sigma_px: 4.0,
             calyx_model_sigma_m: 0.001,
+            stem_model_sigma_m: 0.0003,
             min_depth_sigma_m: 0.0005,
             assumed_depth_noise_frac: 0.01,
             max_calyx_angle_deg: 75.0,

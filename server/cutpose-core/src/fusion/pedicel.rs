@@ -22,7 +22,7 @@ use rand_pcg::Pcg64;
 use super::anchored::{
     ABSCISSION, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored, propagate, stem_radius_m,
 };
-use super::pixels::{Segment2, fruit_points, gather_band};
+use super::pixels::{BandPixel, Segment2, fruit_points, gather_band};
 use super::sample::{fruit_guard, sample_fruit, sample_keypoint};
 use super::sphere::{RayPrior, SphereFit, fit_sphere_robust};
 use super::{
@@ -53,6 +53,8 @@ struct Candidate {
     branch: Point3<f64>,
     direction: Vector3<f64>,
     outward: Option<f64>,
+    /// Pedicel radius used, metres.
+    pedicel_radius_m: f64,
 }
 
 /// The `fit` fusion of one target; errors when the depth cannot support it.
@@ -166,20 +168,6 @@ pub(crate) fn fit_pedicel(
     };
     let mut candidates: Vec<Candidate> = Vec::new();
     for (hypothesis, prior) in hypotheses {
-        let mut bands = vec![Band {
-            pixels: &pedicel_px,
-            ends: [CALYX, ABSCISSION],
-            radius_m: pedicel_radius_m,
-            occluded_by_fruit: hypothesis == CalyxHypothesis::Hidden,
-        }];
-        if peduncle.is_some() {
-            bands.push(Band {
-                pixels: &peduncle_px,
-                ends: [ABSCISSION, BRANCH],
-                radius_m: peduncle_radius_m,
-                occluded_by_fruit: false,
-            });
-        }
         let priors: Vec<Prior> = prior.into_iter().collect();
         let setup = Setup {
             rays,
@@ -189,8 +177,44 @@ pub(crate) fn fit_pedicel(
             tukey_c: params.tukey_c,
             ransac_iterations: params.ransac_iterations,
         };
-        let mut rng = Pcg64::seed_from_u64(params.seed);
-        let Some(fit) = fit_anchored(&bands, &setup, &mut rng) else { continue };
+        let fit_with = |radii: [f64; 2]| {
+            let mut bands = vec![Band {
+                pixels: &pedicel_px,
+                ends: [CALYX, ABSCISSION],
+                radius_m: radii[0],
+                occluded_by_fruit: hypothesis == CalyxHypothesis::Hidden,
+            }];
+            if peduncle.is_some() {
+                bands.push(Band {
+                    pixels: &peduncle_px,
+                    ends: [ABSCISSION, BRANCH],
+                    radius_m: radii[1],
+                    occluded_by_fruit: false,
+                });
+            }
+            fit_anchored(&bands, &setup, &mut Pcg64::seed_from_u64(params.seed))
+        };
+        let Some(first) = fit_with([pedicel_radius_m, peduncle_radius_m]) else { continue };
+        // The stems' widths again, from the pixels the fit kept (no mixed pixels, no
+        // neighbours), and the fit again when they moved.
+        let refined = [(&pedicel_px, pedicel_radius_m), (&peduncle_px, peduncle_radius_m)]
+            .into_iter()
+            .enumerate()
+            .map(|(k, (px, r))| {
+                let kept: Vec<BandPixel> = match first.inlier_mask.get(k) {
+                    Some(mask) => px.iter().zip(mask).filter(|(_, m)| **m).map(|(p, _)| *p).collect(),
+                    None => Vec::new(),
+                };
+                stem_radius_m(&kept, focal_px, r)
+            })
+            .collect::<Vec<f64>>();
+        let radii = [refined[0], refined[1]];
+        let moved = (radii[0] - pedicel_radius_m).abs() > 0.05 * pedicel_radius_m
+            || (radii[1] - peduncle_radius_m).abs() > 0.05 * peduncle_radius_m;
+        let (fit, radii) = match moved.then(|| fit_with(radii)).flatten() {
+            Some(second) => (second, radii),
+            None => (first, [pedicel_radius_m, peduncle_radius_m]),
+        };
         // A vertex without evidence (no pixels on its band) is not fixed by the fit.
         let pedicel_support = fit.inliers.first().copied().unwrap_or(0);
         let peduncle_support = fit.inliers.get(1).copied().unwrap_or(0);
@@ -208,6 +232,7 @@ pub(crate) fn fit_pedicel(
             branch: b,
             direction,
             outward,
+            pedicel_radius_m: radii[0],
         });
     }
     if candidates.is_empty() {
@@ -253,8 +278,13 @@ pub(crate) fn fit_pedicel(
     let best = (0..candidates.len()).max_by(|&i, &j| probs[i].total_cmp(&probs[j])).unwrap_or(0);
     let chosen = &candidates[best];
 
-    // 7. Uncertainty: the fit's covariance, the keypoints', and the other hypotheses' spread.
-    let (dir_var, pos_var) = propagate(&chosen.fit.w, &chosen.fit.covariance, &rays);
+    // 7. Uncertainty: the fit's covariance plus the stem model's error, the keypoints', and
+    // the other hypotheses' spread.
+    let mut covariance = chosen.fit.covariance;
+    for v in [CALYX, ABSCISSION] {
+        covariance[(v, v)] += (params.stem_model_sigma_m * chosen.fit.w[v].powi(2)).powi(2);
+    }
+    let (dir_var, pos_var) = propagate(&chosen.fit.w, &covariance, &rays);
     let cut_point = chosen.calyx + (chosen.abscission - chosen.calyx) * 0.5;
     let mut dir_var = dir_var;
     let mut pos_var = pos_var;
@@ -314,7 +344,7 @@ pub(crate) fn fit_pedicel(
             fruit_px: sphere_fit.as_ref().map_or(0, |f| f.inliers),
             depth_noise_frac: noise_frac,
             hidden_probability,
-            pedicel_radius_m: Some(pedicel_radius_m),
+            pedicel_radius_m: Some(chosen.pedicel_radius_m),
             fallback: None,
         },
     };
