@@ -391,12 +391,14 @@ impl Scene {
         let mut near_edge = vec![false; WIDTH * HEIGHT];
         for v in roi[1]..=roi[3] {
             for u in roi[0]..=roi[2] {
-                if edge[v * WIDTH + u] {
+                if !edge[v * WIDTH + u] {
                     continue;
                 }
-                let (u0, u1) = (u.saturating_sub(2), (u + 2).min(WIDTH - 1));
-                let (v0, v1) = (v.saturating_sub(2), (v + 2).min(HEIGHT - 1));
-                near_edge[v * WIDTH + u] = (v0..=v1).any(|y| (u0..=u1).any(|x| edge[y * WIDTH + x]));
+                for y in v.saturating_sub(2)..=(v + 2).min(HEIGHT - 1) {
+                    for x in u.saturating_sub(2)..=(u + 2).min(WIDTH - 1) {
+                        near_edge[y * WIDTH + x] = true;
+                    }
+                }
             }
         }
 
