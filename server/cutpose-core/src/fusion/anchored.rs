@@ -10,7 +10,8 @@
 //! stem's surface, not its axis: `z_axis = z + √(r² − x²)/sin θ · ẑ·ρ̂`, with `x` the
 //! pixel's lateral distance from the axis, `θ` the angle between the pixel ray `ρ̂` and the
 //! stem. Robustness: RANSAC per band for the start, then Tukey-weighted least squares;
-//! pixels that the fruit's surface explains better than the stem are left out.
+//! pixels within 2 sigmas of the fruit's surface, or nearer it than the stem, are the
+//! fruit's and left out.
 
 use nalgebra::{Matrix3, Vector3};
 use rand::RngExt;

@@ -216,7 +216,7 @@ fn dist(p: &[f64; 3], c: &[f64; 3]) -> f64 {
 }
 
 /// The residual of `p` and its gradient with respect to `(c, r)`; `None` where undefined
-/// (a depth residual whose ray misses the sphere or meets it within 66° of grazing, where
+/// (a depth residual whose ray misses the sphere or meets it more than ~66° from its normal, where
 /// the depth changes too fast with the sphere to linearise).
 fn residual(p: &[f64; 3], c: &[f64; 3], r: f64, kind: Residual) -> Option<(f64, [f64; 4])> {
     match kind {
