@@ -7,13 +7,20 @@
 //! - [`journal`] — the resumable JSON Lines journal and atomic writes.
 //! - [`outputs`] — CSV, labels, COCO predictions derived from the journal.
 //! - [`gt`] — ground truth (COCO, YOLO, Labelme) paired with the frames, for `--gt`.
+//! - [`plots`] — `plots/*.png` after `--gt`: precision–recall curves, cut-pose error
+//!   histograms.
+//! - [`annotate`] — `images/*.jpg` for `--save-images`, drawn during the run.
+//! - [`fonts`] — the font both draw their text with (or none).
 //!
 //! Decoding runs on one thread per core feeding a bounded queue; the pipeline takes up to
 //! `--batch` decoded frames at a time so each model runs once per batch.
 
+pub mod annotate;
+pub mod fonts;
 pub mod gt;
 pub mod journal;
 pub mod outputs;
+pub mod plots;
 pub mod source;
 
 use std::collections::HashSet;
@@ -24,9 +31,13 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::Context;
+use cutpose_core::boxes::NmsParams;
 use cutpose_core::frame::Frame;
+use cutpose_core::grape::GrapeParams;
 use cutpose_core::pipeline::Timings;
+use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato_batch};
+use cutpose_core::target::Target;
 use cutpose_engine::OrtEngine;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
@@ -62,7 +73,52 @@ fn read_frame(src: &FrameSource) -> Result<Frame, String> {
     input::frame(rgb, depth, camera).map_err(|e| e.to_string())
 }
 
-/// The tomato models of the repository (the only batch pipeline wired so far besides grape).
+/// The pipeline a scoring run uses, with its models and parameters.
+enum Pipeline<'a> {
+    /// P1: all frames of a batch share one detector run and one keypoint run.
+    Tomato(TomatoModels<'a>, TomatoParams),
+    /// P2: frame by frame (one detector run, one segmentation run over all clusters).
+    Grape(GrapeModels<'a>, NmsParams, GrapeParams),
+}
+
+impl Pipeline<'_> {
+    fn run(
+        &self,
+        frames: &[&Frame],
+        engine: &OrtEngine,
+        timings: &mut Timings,
+    ) -> anyhow::Result<Vec<Vec<Target>>> {
+        let result = match self {
+            Pipeline::Tomato(models, params) => run_tomato_batch(frames, models, params, engine, timings),
+            Pipeline::Grape(models, nms, params) => {
+                frames.iter().map(|f| run_grape(f, models, *nms, params, None, engine, timings)).collect()
+            }
+        };
+        result.map_err(|e| anyhow::anyhow!("pipeline failed: {e}"))
+    }
+
+    /// Class names and keypoint names of the predictions.
+    fn names(&self) -> (&[String], &[String]) {
+        match self {
+            Pipeline::Tomato(m, _) => (
+                &m.detector.class_names,
+                m.keypoints.map_or(&m.detector.keypoint_names, |k| &k.keypoint_names),
+            ),
+            Pipeline::Grape(m, _, _) => (&m.detector.class_names, &[]),
+        }
+    }
+}
+
+/// The grape models of the repository.
+fn grape_models(catalog: &Catalog) -> anyhow::Result<GrapeModels<'_>> {
+    let (det, seg) =
+        catalog.pipelines.grape.as_ref().context("the repository configures no [pipelines.grape]")?;
+    let detector = catalog.specs.get(det).with_context(|| format!("no model '{det}'"))?;
+    let segmenter = catalog.specs.get(seg).with_context(|| format!("no model '{seg}'"))?;
+    Ok(GrapeModels { detector, segmenter })
+}
+
+/// The tomato models of the repository.
 fn tomato_models<'a>(catalog: &'a Catalog) -> anyhow::Result<TomatoModels<'a>> {
     let (det, kp) =
         catalog.pipelines.tomato.as_ref().context("the repository configures no [pipelines.tomato]")?;
@@ -83,6 +139,10 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         anyhow::bail!("no images found in {}", args.source);
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    if args.save_images || args.gt.is_some() {
+        fonts::init(args.font.as_deref());
+    }
+    let images_dir = args.save_images.then(|| args.out.join("images"));
     let journal_path = args.out.join("frames.jsonl");
     let (mut journal, done) = Journal::open(&journal_path)?;
     let done_keys: HashSet<String> = done.iter().map(|r| r.frame.clone()).collect();
@@ -93,14 +153,25 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         .with_context(|| format!("loading model repository {}", args.models.display()))?;
     engine.warm_up().context("warming up the models")?;
     let catalog = crate::serve::catalog(&engine);
-    if args.pipeline != "tomato" {
-        anyhow::bail!("--pipeline must be 'tomato' (got '{}')", args.pipeline);
-    }
-    let models = tomato_models(&catalog)?;
-    let mut params = TomatoParams::for_models(&models);
-    if let Some(c) = args.conf {
-        params.nms.conf = c;
-    }
+    let pipeline = match args.pipeline.as_str() {
+        "tomato" => {
+            let models = tomato_models(&catalog)?;
+            let mut params = TomatoParams::for_models(&models);
+            if let Some(c) = args.conf {
+                params.nms.conf = c;
+            }
+            Pipeline::Tomato(models, params)
+        }
+        "grape" => {
+            let models = grape_models(&catalog)?;
+            let mut nms = models.detector.nms;
+            if let Some(c) = args.conf {
+                nms.conf = c;
+            }
+            Pipeline::Grape(models, nms, GrapeParams::default())
+        }
+        other => anyhow::bail!("--pipeline must be 'tomato' or 'grape' (got '{other}')"),
+    };
 
     let bar = ProgressBar::with_draw_target(
         Some(frames.len() as u64),
@@ -141,18 +212,18 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         let mut pending: Vec<Decoded> = Vec::with_capacity(batch);
         let mut flush = |pending: &mut Vec<Decoded>| -> anyhow::Result<()> {
             let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
-            let mut results = if ok.is_empty() {
-                Vec::new()
-            } else {
-                run_tomato_batch(&ok, &models, &params, &engine, &mut timings)
-                    .map_err(|e| anyhow::anyhow!("pipeline failed: {e}"))?
-            }
-            .into_iter();
+            let mut results =
+                if ok.is_empty() { Vec::new() } else { pipeline.run(&ok, &engine, &mut timings)? }
+                    .into_iter();
             for (src, frame) in pending.drain(..) {
                 let record = match frame {
                     Ok(f) => {
                         let t = results.next().unwrap_or_default();
                         targets += t.len();
+                        // Before the journal line, so a journaled frame always has its image.
+                        if let Some(dir) = &images_dir {
+                            annotate::write_annotated(dir, &src.key, &f, &t)?;
+                        }
                         FrameRecord {
                             frame: src.key.clone(),
                             rgb: src.rgb.display().to_string(),
@@ -200,13 +271,21 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     let (_, mut records) = Journal::open(&journal_path)?;
     records.sort_by(|a, b| a.frame.cmp(&b.frame));
     write_outputs(&records, &args.out, args.save_txt)?;
+    if let Some(dir) = &images_dir {
+        let drawn = annotate::write_missing(dir, &records, &frames, &read_frame)?;
+        if drawn > 0 {
+            println!("drew {drawn} images of frames scored by an earlier run");
+        }
+    }
     if let Some(gt_path) = &args.gt {
-        let kp_names = models.keypoints.map_or(&models.detector.keypoint_names, |k| &k.keypoint_names);
-        let (images, classes) = gt::load(gt_path, &records, &models.detector.class_names, kp_names)?;
-        let report = cutpose_core::eval::evaluate(&images, &classes, kp_names, &Default::default())
+        let (class_names, kp_names) = pipeline.names();
+        let (images, classes) = gt::load(gt_path, &records, class_names, kp_names)?;
+        let config = cutpose_core::eval::EvalConfig::default();
+        let report = cutpose_core::eval::evaluate(&images, &classes, kp_names, &config)
             .map_err(|e| anyhow::anyhow!("evaluation failed: {e}"))?;
         println!("{}", report.render_table());
         journal::write_atomic(&args.out.join("metrics.json"), &serde_json::to_vec_pretty(&report)?)?;
+        plots::write_score_plots(&args.out.join("plots"), &images, &report, &config)?;
     }
     let scored = todo.len();
     let elapsed = started.elapsed().as_secs_f64();
