@@ -10,13 +10,17 @@
 //! stem's surface, not its axis: `z_axis = z + √(r² − x²)/sin θ · ẑ·ρ̂`, with `x` the
 //! pixel's lateral distance from the axis, `θ` the angle between the pixel ray `ρ̂` and the
 //! stem. Robustness: RANSAC per band for the start, then Tukey-weighted least squares;
-//! pixels that the fruit's surface explains better than the stem are left out.
+//! pixels within 2 sigmas of the fruit's surface, or nearer it than the stem, are the
+//! fruit's and left out.
 
 use nalgebra::{Matrix3, Vector3};
 use rand::RngExt;
 use rand_pcg::Pcg64;
 
 use super::pixels::BandPixel;
+
+/// A band pixel within this many sigmas of the fruit's surface is taken as fruit.
+const FRUIT_EXPLAINS: f64 = 2.0;
 
 /// Indices of the vertices: calyx, abscission, branch point for P1's pedicel and peduncle;
 /// a lone stem (P2) uses the first two as its ends.
@@ -73,6 +77,8 @@ pub(crate) struct AnchoredFit {
     pub covariance: Matrix3<f64>,
     /// Inlier pixels per band.
     pub inliers: Vec<usize>,
+    /// Per band, per pixel: whether the stem explains it within 3 sigmas.
+    pub inlier_mask: Vec<Vec<bool>>,
     /// Bounded robust cost of all band pixels and priors (for comparing hypotheses).
     pub cost: f64,
     /// `1.4826 · median |r|` of the stem pixels' normalised residuals: how far the noise
@@ -267,8 +273,9 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         }
     }
     let cost = evaluate(bands, &prepared, setup, &w, &mut residuals);
-    let inliers =
-        residuals.iter().map(|o| o.iter().filter(|(_, r, on)| *on && r.abs() < 3.0).count()).collect();
+    let inlier_mask: Vec<Vec<bool>> =
+        residuals.iter().map(|o| o.iter().map(|(_, r, on)| *on && r.abs() < 3.0).collect()).collect();
+    let inliers = inlier_mask.iter().map(|m| m.iter().filter(|i| **i).count()).collect();
     let mut abs_r: Vec<f64> =
         residuals.iter().flatten().filter(|(_, _, on)| *on).map(|(_, r, _)| r.abs()).collect();
     let robust_residual_scale = if abs_r.is_empty() {
@@ -277,7 +284,7 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         let mid = abs_r.len() / 2;
         1.4826 * *abs_r.select_nth_unstable_by(mid, f64::total_cmp).1
     };
-    Some(AnchoredFit { w, covariance, inliers, cost, robust_residual_scale })
+    Some(AnchoredFit { w, covariance, inliers, inlier_mask, cost, robust_residual_scale })
 }
 
 /// Fills `out` with every band pixel's residuals at `w` and returns the bounded robust
@@ -313,9 +320,11 @@ fn evaluate(
             let o = observe(p, offset);
             let predicted = (1.0 - o.lambda) * w[i] + o.lambda * w[j];
             let r_line = (o.y - predicted) / o.sigma;
+            // A pixel the fruit's surface explains is the fruit's: a stem line that runs
+            // along the fruit's surface must not claim it (that line would be the fruit).
             let (r_eff, on_line) = match p.fruit_r {
                 Some(rf) if band.occluded_by_fruit => (rf, false),
-                Some(rf) if rf.abs() < r_line.abs() => (rf, false),
+                Some(rf) if rf.abs() < FRUIT_EXPLAINS || rf.abs() < r_line.abs() => (rf, false),
                 _ => (r_line, true),
             };
             cost += (r_eff * r_eff).min(c2);
