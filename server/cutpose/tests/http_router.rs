@@ -10,59 +10,13 @@ use axum::http::{Request, StatusCode};
 use cutpose::http::{HttpConfig, ROUTES, router};
 use cutpose::metrics::Metrics;
 use cutpose::service::{Catalog, PipelineDefaults, Service, ServiceConfig};
-use cutpose_core::boxes::NmsParams;
-use cutpose_core::engine::{NamedTensors, Tensor};
 use cutpose_core::formats::{ModelFormat, ModelRole, ModelSpec};
-use cutpose_core::testing::FakeEngine;
+use cutpose_core::testing::{FakeEngine, planted_detector, planted_simcc, spec};
 use image::{DynamicImage, ImageFormat};
-use ndarray::Array3;
 use tower::ServiceExt;
 
-fn spec(name: &str, role: ModelRole, format: ModelFormat, h: usize, w: usize) -> ModelSpec {
-    ModelSpec {
-        name: name.to_string(),
-        role,
-        format,
-        input_h: h,
-        input_w: w,
-        class_names: vec!["tomato".to_string()],
-        keypoint_names: ["branch_point", "abscission", "calyx", "fruit_center"].map(String::from).to_vec(),
-        nms: NmsParams::default(),
-        keypoint_threshold: 0.3,
-        simcc_split_ratio: 2.0,
-        max_batch: 8,
-    }
-}
-
-fn detector(inputs: &NamedTensors) -> Result<NamedTensors, cutpose_core::engine::EngineError> {
-    let b = inputs[0].1.shape()[0];
-    let mut out = Array3::<f32>::zeros((b, 5, 4));
-    for i in 0..b {
-        for (c, v) in [160.0, 150.0, 60.0, 120.0, 0.9].iter().enumerate() {
-            out[[i, c, 0]] = *v;
-        }
-    }
-    Ok(vec![("output0".to_string(), Tensor::F32(out.into_dyn()))])
-}
-
-fn simcc(inputs: &NamedTensors) -> Result<NamedTensors, cutpose_core::engine::EngineError> {
-    let b = inputs[0].1.shape()[0];
-    let mut x = Array3::<f32>::zeros((b, 4, 384));
-    let mut y = Array3::<f32>::zeros((b, 4, 512));
-    for i in 0..b {
-        for (k, (px, py)) in [(96, 40), (96, 70), (100, 100), (98, 160)].iter().enumerate() {
-            x[[i, k, px * 2]] = 0.9;
-            y[[i, k, py * 2]] = 0.9;
-        }
-    }
-    Ok(vec![
-        ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
-        ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
-    ])
-}
-
 fn service() -> Service {
-    let engine = FakeEngine::new().with_model("det", detector).with_model("kp", simcc);
+    let engine = FakeEngine::new().with_model("det", planted_detector).with_model("kp", planted_simcc);
     let specs: HashMap<String, ModelSpec> = [
         ("det".to_string(), spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320)),
         ("kp".to_string(), spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192)),

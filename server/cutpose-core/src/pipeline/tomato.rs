@@ -371,56 +371,7 @@ mod tests {
     use crate::camera::CameraIntrinsics;
     use crate::depth::DepthImage;
     use crate::formats::ModelRole;
-    use crate::testing::FakeEngine;
-
-    fn spec(name: &str, role: ModelRole, format: ModelFormat, h: usize, w: usize) -> ModelSpec {
-        ModelSpec {
-            name: name.to_string(),
-            role,
-            format,
-            input_h: h,
-            input_w: w,
-            class_names: vec!["tomato".to_string()],
-            keypoint_names: KEYPOINT_ROLES.iter().map(|s| s.to_string()).collect(),
-            nms: NmsParams::default(),
-            keypoint_threshold: 0.3,
-            simcc_split_ratio: 2.0,
-            max_batch: 8,
-        }
-    }
-
-    /// A detector that always sees one box at input (160, 150, 60, 120), whatever the batch.
-    fn fake_detector(
-        inputs: &crate::engine::NamedTensors,
-    ) -> Result<crate::engine::NamedTensors, crate::engine::EngineError> {
-        let b = inputs[0].1.shape()[0];
-        let mut out = Array3::<f32>::zeros((b, 5, 10));
-        for i in 0..b {
-            for (c, v) in [160.0, 150.0, 60.0, 120.0, 0.9].iter().enumerate() {
-                out[[i, c, 3]] = *v;
-            }
-        }
-        Ok(vec![("output0".to_string(), Tensor::F32(out.into_dyn()))])
-    }
-
-    /// SimCC peaks at crop pixels (96,40) (96,70) (100,100) (98,160), score 0.9.
-    fn fake_simcc(
-        inputs: &crate::engine::NamedTensors,
-    ) -> Result<crate::engine::NamedTensors, crate::engine::EngineError> {
-        let b = inputs[0].1.shape()[0];
-        let mut x = Array3::<f32>::zeros((b, 4, 384));
-        let mut y = Array3::<f32>::zeros((b, 4, 512));
-        for i in 0..b {
-            for (k, (px, py)) in [(96, 40), (96, 70), (100, 100), (98, 160)].iter().enumerate() {
-                x[[i, k, px * 2]] = 0.9;
-                y[[i, k, py * 2]] = 0.9;
-            }
-        }
-        Ok(vec![
-            ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
-            ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
-        ])
-    }
+    use crate::testing::{FakeEngine, planted_detector, planted_simcc, spec};
 
     fn camera() -> CameraIntrinsics {
         CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: 0.001 }
@@ -442,7 +393,7 @@ mod tests {
     fn known_answer_cut_pose_from_fake_models() {
         let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
         let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
-        let engine = FakeEngine::new().with_model("det", fake_detector).with_model("kp", fake_simcc);
+        let engine = FakeEngine::new().with_model("det", planted_detector).with_model("kp", planted_simcc);
         let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
         // The plain slanted plane has no fruit to fit a sphere to: this checks the plumbing
         // with the window sampler; the fit's accuracy is the accuracy suite's business.
@@ -480,7 +431,7 @@ mod tests {
     fn all_crops_of_all_frames_go_in_one_keypoint_batch() {
         let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
         let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
-        let engine = FakeEngine::new().with_model("det", fake_detector).with_model("kp", fake_simcc);
+        let engine = FakeEngine::new().with_model("det", planted_detector).with_model("kp", planted_simcc);
         let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
         let params = TomatoParams::for_models(&models);
         let f = frame();
@@ -495,7 +446,7 @@ mod tests {
     fn low_scores_and_missing_depth_are_reasons_not_nan() {
         let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
         let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
-        let engine = FakeEngine::new().with_model("det", fake_detector).with_model("kp", fake_simcc);
+        let engine = FakeEngine::new().with_model("det", planted_detector).with_model("kp", planted_simcc);
         let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
         let mut params = TomatoParams::for_models(&models);
         params.keypoint_threshold = 0.95;

@@ -12,58 +12,13 @@ use axum::http::{HeaderMap, Request, StatusCode};
 use cutpose::http::ROUTES;
 use cutpose::metrics::Metrics;
 use cutpose::service::{Catalog, ModelIo, PipelineDefaults, Service, ServiceConfig};
-use cutpose_core::boxes::NmsParams;
 use cutpose_core::engine::{EngineError, NamedTensors, Tensor, output};
 use cutpose_core::formats::{ElementType, ModelFormat, ModelRole, ModelSpec, TensorInfo};
-use cutpose_core::testing::FakeEngine;
+use cutpose_core::testing::{FakeEngine, planted_detector, planted_simcc, spec};
 use image::{DynamicImage, ImageFormat};
-use ndarray::{Array1, Array3};
+use ndarray::Array1;
 use tokio::sync::oneshot;
 use tower::ServiceExt;
-
-fn spec(name: &str, role: ModelRole, format: ModelFormat, h: usize, w: usize) -> ModelSpec {
-    ModelSpec {
-        name: name.to_string(),
-        role,
-        format,
-        input_h: h,
-        input_w: w,
-        class_names: vec!["tomato".to_string()],
-        keypoint_names: ["branch_point", "abscission", "calyx", "fruit_center"].map(String::from).to_vec(),
-        nms: NmsParams::default(),
-        keypoint_threshold: 0.3,
-        simcc_split_ratio: 2.0,
-        max_batch: 8,
-    }
-}
-
-/// One box `[160, 150, 60, 120]` (cx, cy, w, h in input pixels) at score 0.9, per image.
-fn detector(inputs: &NamedTensors) -> Result<NamedTensors, EngineError> {
-    let b = inputs[0].1.shape()[0];
-    let mut out = Array3::<f32>::zeros((b, 5, 4));
-    for i in 0..b {
-        for (c, v) in [160.0, 150.0, 60.0, 120.0, 0.9].iter().enumerate() {
-            out[[i, c, 0]] = *v;
-        }
-    }
-    Ok(vec![("output0".to_string(), Tensor::F32(out.into_dyn()))])
-}
-
-fn simcc(inputs: &NamedTensors) -> Result<NamedTensors, EngineError> {
-    let b = inputs[0].1.shape()[0];
-    let mut x = Array3::<f32>::zeros((b, 4, 384));
-    let mut y = Array3::<f32>::zeros((b, 4, 512));
-    for i in 0..b {
-        for (k, (px, py)) in [(96, 40), (96, 70), (100, 100), (98, 160)].iter().enumerate() {
-            x[[i, k, px * 2]] = 0.9;
-            y[[i, k, py * 2]] = 0.9;
-        }
-    }
-    Ok(vec![
-        ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
-        ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
-    ])
-}
 
 /// `y = k·x + 1` (FP32 `x` [B, 3], INT32 `k` [1]) and `argmax` (INT64 [B], per row of x).
 fn double(inputs: &NamedTensors) -> Result<NamedTensors, EngineError> {
@@ -141,8 +96,10 @@ pub fn empty_service() -> Service {
 
 /// Installs the fake engine.
 pub fn install(s: &Service) {
-    let engine =
-        FakeEngine::new().with_model("det", detector).with_model("kp", simcc).with_model("double", double);
+    let engine = FakeEngine::new()
+        .with_model("det", planted_detector)
+        .with_model("kp", planted_simcc)
+        .with_model("double", double);
     assert!(s.install(Arc::new(engine), catalog()));
 }
 
