@@ -587,9 +587,19 @@ impl Context<'_> {
                 .filter(|s| rd.z.in_window(s.z_m))
                 .map(|s| geo.camera.deproject(f64::from(s.u_px), f64::from(s.v_px), s.z_m))
                 .collect();
-            let direction =
+            // The ray-anchored fit of the fusion stage (image direction from the region's 2D
+            // axis, tilt from depth); the 3D principal axis when the region is too round.
+            let direction = crate::fusion::fit_stem_points(
+                &geo.camera,
+                &points,
+                &region.pixels,
+                &crate::fusion::StemFusionParams::default(),
+            )
+            .map(|s| s.direction)
+            .or_else(|| {
                 orientation::stem_direction(&points, p.min_orientation_points, p.min_stem_elongation)
-                    .map(|a| a.direction);
+                    .map(|a| a.direction)
+            });
             extra.insert("stem_pixels".into(), json!(region.len()));
             extra.insert("stem_depth_pixels".into(), json!(samples.len()));
             extra.insert("stem_centroid_px".into(), nums(&region.centroid_px));
@@ -666,7 +676,7 @@ impl Context<'_> {
         let up = Vector3::new(0.0, -1.0, 0.0);
         let measured = found.direction.and_then(|d| frame_from_direction(&d).ok());
         let (rotation, orientation) = match measured {
-            Some(r) => (r, "stem-principal-axis"),
+            Some(r) => (r, "stem-axis-fit"),
             // The vertical is never along the optical axis, so this frame always exists.
             None => match frame_from_direction(&up) {
                 Ok(r) => (r, "assumed-vertical"),

@@ -52,7 +52,7 @@ fn segmented_stem_gives_the_stem_centre() {
     let pose = r.target.cut_pose.as_ref().expect("pose");
     assert_eq!(pose.method, "segmented");
     // The painted stem is vertical at one depth: its principal axis is straight up.
-    assert_eq!(r.target.extra["orientation"], "stem-principal-axis");
+    assert_eq!(r.target.extra["orientation"], "stem-axis-fit");
     assert!(
         (Vector3::from(pose.direction) - Vector3::new(0.0, -1.0, 0.0)).norm() < 0.05,
         "{:?}",
