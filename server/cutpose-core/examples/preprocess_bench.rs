@@ -1,0 +1,54 @@
+//! Median time of the two preprocessing steps of one 640×480 tomato frame: the 640×640
+//! letterbox and four 256×192 RTMPose crops (`cargo run --release -p cutpose-core --example
+//! preprocess_bench`).
+
+use std::time::Instant;
+
+use cutpose_core::formats::Preprocessing;
+use cutpose_core::preprocess::{Crop, Placement, place_into};
+use image::RgbImage;
+
+fn median_ms(mut f: impl FnMut(), n: usize) -> f64 {
+    let mut t: Vec<f64> = (0..n)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[n / 2]
+}
+
+fn main() {
+    let img = RgbImage::from_fn(640, 480, |x, y| {
+        image::Rgb([(x % 251) as u8, (y % 241) as u8, ((x ^ y) % 239) as u8])
+    });
+    let p = Placement::letterbox(640, 480, 640, 640);
+    let mut out = vec![0.0f32; 3 * 640 * 640];
+    let letterbox =
+        median_ms(|| place_into(&img, &p, 640, 640, 114.0, Preprocessing::UltralyticsRgb, &mut out), 200);
+    let crops: Vec<Crop> = (0..4)
+        .map(|i| {
+            Crop::from_box(
+                60.0 + 144.0 * f64::from(i),
+                160.0,
+                180.0 + 144.0 * f64::from(i),
+                400.0,
+                1.25,
+                192,
+                256,
+            )
+        })
+        .collect();
+    let mut buf = vec![0.0f32; 3 * 256 * 192];
+    let warp = median_ms(
+        || {
+            for c in &crops {
+                c.warp_into(&img, 192, 256, Preprocessing::ImagenetRgb, &mut buf);
+            }
+        },
+        200,
+    );
+    println!("letterbox 640x480 -> 640x640: {letterbox:.3} ms; 4 crops 256x192 (one thread): {warp:.3} ms");
+}
