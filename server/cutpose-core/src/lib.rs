@@ -20,6 +20,8 @@
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
 //! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
 //! - [`track`] — targets tracked across the frames of a stream, with filtered cut points.
+//! - [`eval`] — metrics against ground truth, computed as pycocotools and the papers do.
+//! - [`testing`] — fake engine and fake models for tests.
 
 pub mod boxes;
 pub mod camera;
