@@ -26,6 +26,10 @@
 //! in the robot base frame when the request gives `base_from_camera` (so a camera moving
 //! with the arm does not move the tracks), else in the camera frame.
 
+use nalgebra::Point3;
+
+use crate::grape::temporal::DEFAULT_WINDOW_FRAMES;
+use crate::grape::{GrapeMethod, MultiFrameSelector};
 use crate::temporal::{DEFAULT_DT_S, DEFAULT_TAU_S, LowPass};
 
 /// Gates and time constants of a [`Tracker`].
@@ -117,6 +121,11 @@ pub struct Observation {
     pub bbox: [f64; 4],
     /// The 3D cut point, metres (in the tracker's frame), when the target has one.
     pub point: Option<[f64; 3]>,
+    /// The grape method that produced the point (P2). Grape tracks select their point over
+    /// the last 8 frames (seed 001: the highest-priority method seen, the per-axis median
+    /// of its points; [`MultiFrameSelector`]) before the low-pass; other targets are
+    /// filtered as they come.
+    pub grape_method: Option<GrapeMethod>,
 }
 
 /// What the tracker says about one observation.
@@ -147,6 +156,8 @@ struct Track {
     /// Last 3D cut point observed (unfiltered).
     last_point: Option<[f64; 3]>,
     filter: LowPass<3>,
+    /// The grape multi-frame selection over this track's last frames.
+    selector: MultiFrameSelector,
     /// Clock time of the last 3D sample fed to the filter.
     last_sample_s: Option<f64>,
     last_seen_s: f64,
@@ -288,7 +299,7 @@ impl Tracker {
                     track.frames_seen = track.frames_seen.saturating_add(1);
                     track.last_seen_s = now;
                     track.bbox = obs.bbox;
-                    Self::feed(track, point, now, max_unseen);
+                    Self::feed(track, point, obs.grape_method, now, max_unseen);
                     Self::estimate(track, point, now, false)
                 }
                 None => {
@@ -298,6 +309,7 @@ impl Tracker {
                         bbox: obs.bbox,
                         last_point: None,
                         filter: LowPass::new(self.config.tau_s),
+                        selector: MultiFrameSelector::new(DEFAULT_WINDOW_FRAMES),
                         last_sample_s: None,
                         last_seen_s: now,
                         started_s: now,
@@ -306,7 +318,7 @@ impl Tracker {
                         matched_last_frame: true,
                     };
                     self.next_id += 1;
-                    Self::feed(&mut track, point, now, max_unseen);
+                    Self::feed(&mut track, point, obs.grape_method, now, max_unseen);
                     let e = Self::estimate(&track, point, now, true);
                     new_tracks.push(track);
                     e
@@ -324,8 +336,22 @@ impl Tracker {
         estimates
     }
 
-    /// Feeds a 3D sample (if any) to the track's filter.
-    fn feed(track: &mut Track, point: Option<[f64; 3]>, now: f64, max_gap_s: f64) {
+    /// Feeds a 3D sample (if any) to the track's filter; a grape sample goes through the
+    /// track's multi-frame selection first.
+    fn feed(
+        track: &mut Track,
+        point: Option<[f64; 3]>,
+        method: Option<GrapeMethod>,
+        now: f64,
+        max_gap_s: f64,
+    ) {
+        let point = match method {
+            Some(m) => {
+                track.selector.push(point.map(|p| (m, Point3::from(p))));
+                track.selector.select().map(|s| [s.point.x, s.point.y, s.point.z]).or(point)
+            }
+            None => point,
+        };
         let Some(p) = point else { return };
         let dt = match track.last_sample_s {
             Some(last) if now - last <= max_gap_s => now - last,
@@ -360,11 +386,41 @@ mod tests {
     fn obs(x: f64, class_id: usize) -> Observation {
         // A 40 px box whose image position follows the 3D x, as a camera would see it.
         let u = 300.0 + x * 1000.0;
-        Observation { class_id, bbox: [u, 100.0, u + 40.0, 160.0], point: Some([x, 0.0, 0.5]) }
+        Observation {
+            class_id,
+            bbox: [u, 100.0, u + 40.0, 160.0],
+            point: Some([x, 0.0, 0.5]),
+            grape_method: None,
+        }
     }
 
     fn boxed(u: f64) -> Observation {
-        Observation { class_id: 0, bbox: [u, 100.0, u + 40.0, 160.0], point: None }
+        Observation { class_id: 0, bbox: [u, 100.0, u + 40.0, 160.0], point: None, grape_method: None }
+    }
+
+    #[test]
+    fn grape_tracks_select_over_their_last_frames_before_filtering() {
+        // τ = 0: the filter passes its input, so the output is the selection itself.
+        let mut tracker = Tracker::new(TrackerConfig { tau_s: 0.0, ..TrackerConfig::default() });
+        let grape = |x: f64, m: GrapeMethod| Observation { grape_method: Some(m), ..obs(x, 0) };
+        let frames = [
+            grape(0.010, GrapeMethod::Segmented),
+            grape(0.030, GrapeMethod::GrapeOnly),
+            grape(0.012, GrapeMethod::Segmented),
+            grape(0.028, GrapeMethod::GrapeOnly),
+        ];
+        let mut outs = Vec::new();
+        for (k, o) in frames.iter().enumerate() {
+            let e = tracker.update(Some(k as f64 / 30.0), std::slice::from_ref(o));
+            outs.push(e[0].point.map(|p| p[0]));
+        }
+        // A grape-only frame never displaces a segmented point seen in the window; with two
+        // segmented points the lower median is taken.
+        assert_eq!(outs[1], Some(0.010));
+        assert_eq!(outs[3], outs[2]);
+        assert!(outs[3].is_some_and(|x| (x - 0.010).abs() < 1e-12
+            || (x - 0.012).abs() < 1e-12
+            || (x - 0.011).abs() < 1e-12));
     }
 
     #[test]

@@ -78,7 +78,12 @@ impl GrapeMethod {
     pub const BY_PRIORITY: [GrapeMethod; 3] =
         [GrapeMethod::Segmented, GrapeMethod::GrapeBranch, GrapeMethod::GrapeOnly];
 
-    /// The name reported in `cut_pose.method`.
+    /// The method named `name` (the cut pose's `method`), if it is a grape method.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::BY_PRIORITY.into_iter().find(|m| m.as_str() == name)
+    }
+
+    /// The name written into the cut pose's `method`.
     pub fn as_str(&self) -> &'static str {
         match self {
             GrapeMethod::Segmented => "segmented",

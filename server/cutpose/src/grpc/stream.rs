@@ -21,6 +21,7 @@
 //! starts new tracks. `cut_pose.position` stays this frame's raw measurement; the filtered
 //! cut point is in `track.position` (camera frame) and `track.position_base`.
 
+use cutpose_core::grape::GrapeMethod;
 use cutpose_core::pose::rigid_from_rows;
 use cutpose_core::target::Target;
 use cutpose_core::track::{Observation, Tracker};
@@ -105,6 +106,7 @@ impl StreamTracker {
                     TrackedIn::Camera => Some(p.position),
                     TrackedIn::Base => p.position_base,
                 }),
+                grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
             })
             .collect();
         let estimates = self.tracker.update(timestamp_s, &observations);
