@@ -181,34 +181,65 @@ fn resample_rows(
     let padded: [f32; 3] = std::array::from_fn(|c| pad_value * norm.mul[c] + norm.add[c]);
     let [p0, p1, p2] = planes;
     let sc = norm.src_channel;
+    // Two passes: each source row is resampled horizontally once into `[f32; 3]` per output
+    // column (cached: neighbouring output rows share source rows), then output rows blend two
+    // such rows. This reads each source byte about once instead of up to four times.
+    let horizontal = |src_row: usize, out: &mut Vec<[f32; 3]>| {
+        out.clear();
+        let base = src_row * stride;
+        out.extend(xs.iter().map(|tx| {
+            let (a, b) = (base + tx.i0 * 3, base + tx.i1 * 3);
+            // A tap of weight 0 is skipped: at scale 1 (a 640×480 frame into a 640×640
+            // letterbox) the horizontal pass is a plain conversion.
+            if tx.w1 == 0.0 {
+                std::array::from_fn(|c| f32::from(raw[a + sc[c]]) * tx.w0)
+            } else {
+                std::array::from_fn(|c| f32::from(raw[a + sc[c]]) * tx.w0 + f32::from(raw[b + sc[c]]) * tx.w1)
+            }
+        }));
+    };
+    let mut rows: [(usize, Vec<[f32; 3]>); 2] =
+        [(usize::MAX, Vec::with_capacity(in_w)), (usize::MAX, Vec::with_capacity(in_w))];
     for (y, ty) in ys.iter().enumerate() {
-        let (r0, r1) = (ty.i0 * stride, ty.i1 * stride);
         let row = y * in_w..(y + 1) * in_w;
         let (o0, o1, o2) = (&mut p0[row.clone()], &mut p1[row.clone()], &mut p2[row]);
+        if !ty.inside {
+            o0.fill(padded[0]);
+            o1.fill(padded[1]);
+            o2.fill(padded[2]);
+            continue;
+        }
+        // Make rows[0] hold source row i0 and rows[1] source row i1, reusing what is cached.
+        if rows[0].0 != ty.i0 {
+            if rows[1].0 == ty.i0 {
+                rows.swap(0, 1);
+            } else {
+                horizontal(ty.i0, &mut rows[0].1);
+                rows[0].0 = ty.i0;
+            }
+        }
+        if rows[1].0 != ty.i1 && ty.w1 != 0.0 {
+            horizontal(ty.i1, &mut rows[1].1);
+            rows[1].0 = ty.i1;
+        }
+        let (top, bottom) = (&rows[0].1, &rows[1].1);
         for (x, tx) in xs.iter().enumerate() {
-            if !(tx.inside && ty.inside) {
+            if !tx.inside {
                 o0[x] = padded[0];
                 o1[x] = padded[1];
                 o2[x] = padded[2];
                 continue;
             }
-            let (c0, c1) = (tx.i0 * 3, tx.i1 * 3);
-            // A tap of weight 0 is skipped: at scale 1 (a 640×480 frame into a 640×640
-            // letterbox) every pixel is a plain copy, one load per channel.
-            let (one_col, one_row) = (tx.w1 == 0.0, ty.w1 == 0.0);
-            let px = |c: usize| -> f32 {
-                let row = |r: usize| {
-                    if one_col {
-                        f32::from(raw[r + c0 + c]) * tx.w0
-                    } else {
-                        f32::from(raw[r + c0 + c]) * tx.w0 + f32::from(raw[r + c1 + c]) * tx.w1
-                    }
-                };
-                if one_row { row(r0) * ty.w0 } else { row(r0) * ty.w0 + row(r1) * ty.w1 }
+            let t = top[x];
+            let v: [f32; 3] = if ty.w1 == 0.0 {
+                std::array::from_fn(|c| t[c] * ty.w0)
+            } else {
+                let b = bottom[x];
+                std::array::from_fn(|c| t[c] * ty.w0 + b[c] * ty.w1)
             };
-            o0[x] = px(sc[0]) * norm.mul[0] + norm.add[0];
-            o1[x] = px(sc[1]) * norm.mul[1] + norm.add[1];
-            o2[x] = px(sc[2]) * norm.mul[2] + norm.add[2];
+            o0[x] = v[0] * norm.mul[0] + norm.add[0];
+            o1[x] = v[1] * norm.mul[1] + norm.add[1];
+            o2[x] = v[2] * norm.mul[2] + norm.add[2];
         }
     }
 }
