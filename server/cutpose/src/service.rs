@@ -100,6 +100,16 @@ pub struct RequestOptions {
 }
 
 impl RequestOptions {
+    /// The detector's thresholds with this request's overrides.
+    pub fn nms_for(&self, detector: &ModelSpec) -> NmsParams {
+        NmsParams {
+            conf: self.conf.unwrap_or(detector.nms.conf),
+            iou: self.iou.unwrap_or(detector.nms.iou),
+            max_det: self.max_det.unwrap_or(detector.nms.max_det),
+            agnostic: detector.nms.agnostic,
+        }
+    }
+
     /// Parses the `options` part.
     pub fn parse(bytes: &[u8]) -> Result<Self, ServiceError> {
         let v = input::parse_json_part("options", bytes)?;
@@ -337,12 +347,7 @@ pub fn process_frame(
             }
             let tm = TomatoModels { detector: det, keypoints: kp };
             let mut params = TomatoParams::for_models(&tm);
-            params.nms = NmsParams {
-                conf: opts.conf.unwrap_or(det.nms.conf),
-                iou: opts.iou.unwrap_or(det.nms.iou),
-                max_det: opts.max_det.unwrap_or(det.nms.max_det),
-                agnostic: det.nms.agnostic,
-            };
+            params.nms = opts.nms_for(det);
             if let Some(t) = opts.keypoint_threshold {
                 params.keypoint_threshold = t;
             }
@@ -366,12 +371,7 @@ pub fn process_frame(
             }
             models.insert("detector".to_string(), det.name.clone());
             models.insert("segmenter".to_string(), seg.name.clone());
-            let nms = NmsParams {
-                conf: opts.conf.unwrap_or(det.nms.conf),
-                iou: opts.iou.unwrap_or(det.nms.iou),
-                max_det: opts.max_det.unwrap_or(det.nms.max_det),
-                agnostic: det.nms.agnostic,
-            };
+            let nms = opts.nms_for(det);
             let gm = GrapeModels { detector: det, segmenter: seg };
             run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
         }

@@ -8,7 +8,7 @@ use super::{PipelineError, Timings};
 use crate::boxes::NmsParams;
 use crate::decode::{DetectorContext, Object, decode_detector};
 use crate::engine::{Engine, Tensor};
-use crate::formats::{ModelFormat, ModelSpec, Preprocessing};
+use crate::formats::{ModelFormat, ModelSpec};
 use crate::preprocess::{Placement, place_into};
 
 /// The input name a format's graph expects.
@@ -39,10 +39,8 @@ pub fn detect_batch(
 ) -> Result<Vec<Vec<Object>>, PipelineError> {
     let spec = run.spec;
     let (in_w, in_h) = (spec.input_w, spec.input_h);
-    let (prep, pad) = match spec.format.preprocessing() {
-        Preprocessing::MmdetBgr => (Preprocessing::MmdetBgr, 114.0),
-        other => (other, 114.0),
-    };
+    // Ultralytics letterboxes and mmdet pads with grey 114, before normalisation.
+    let (prep, pad) = (spec.format.preprocessing(), 114.0);
     let chunk = spec.max_batch.max(1);
     let mut results = Vec::with_capacity(images.len());
     for group in images.chunks(chunk) {
