@@ -126,6 +126,12 @@ fn score_is_resumable_and_skips_bad_files() {
     assert_eq!(frames.len(), 6, "no duplicated rows");
     let csv = std::fs::read_to_string(out.join("targets.csv")).expect("csv");
     assert_eq!(csv.lines().count(), 1 + 5, "header + one target per good frame:\n{csv}");
+    // The five frames as a sequence: one target followed as one track, confirmed frame by frame.
+    let tracks = std::fs::read_to_string(out.join("tracks.csv")).expect("tracks");
+    let rows: Vec<Vec<&str>> = tracks.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 5, "{tracks}");
+    assert!(rows.iter().all(|r| r[2] == rows[0][2]), "one track id: {tracks}");
+    assert_eq!(rows.iter().map(|r| r[3]).collect::<Vec<_>>(), vec!["1", "2", "3", "4", "5"]);
     let label = std::fs::read_to_string(out.join("labels/rgb/f0.txt")).expect("label");
     assert!(label.starts_with("0 0.50000"), "{label}");
     let preds: serde_json::Value =

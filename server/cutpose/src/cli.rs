@@ -121,6 +121,10 @@ pub struct ScoreArgs {
     /// Images per batch.
     #[arg(long, env = "CUTPOSE_BATCH", default_value_t = 8)]
     pub batch: usize,
+    /// Frame rate of the sequence, Hz: frames in key order are taken 1/fps apart when
+    /// `tracks.csv` follows targets across frames (tracking, grape selection, low-pass).
+    #[arg(long, env = "CUTPOSE_FPS", default_value_t = 30.0)]
+    pub fps: f64,
     /// Engine settings.
     #[command(flatten)]
     pub engine: EngineArgs,

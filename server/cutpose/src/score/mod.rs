@@ -5,7 +5,8 @@
 //! # Layout
 //! - [`source`] — which files, the depth pairing rule, the camera of each frame.
 //! - [`journal`] — the resumable JSON Lines journal and atomic writes.
-//! - [`outputs`] — CSV, labels, COCO predictions derived from the journal.
+//! - [`outputs`] — CSV, labels, COCO predictions, tracks across the frame sequence, all
+//!   derived from the journal.
 //! - [`gt`] — ground truth (COCO, YOLO, Labelme) paired with the frames, for `--gt`.
 //! - [`plots`] — `plots/*.png` after `--gt`: precision–recall curves, cut-pose error
 //!   histograms.
@@ -270,7 +271,7 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
 
     let (_, mut records) = Journal::open(&journal_path)?;
     records.sort_by(|a, b| a.frame.cmp(&b.frame));
-    write_outputs(&records, &args.out, args.save_txt)?;
+    write_outputs(&records, &args.out, args.save_txt, args.fps)?;
     if let Some(dir) = &images_dir {
         let drawn = annotate::write_missing(dir, &records, &frames, &read_frame)?;
         if drawn > 0 {
@@ -301,8 +302,9 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
 }
 
 /// Every derived output, replaced atomically.
-fn write_outputs(records: &[FrameRecord], out: &Path, save_txt: bool) -> anyhow::Result<()> {
+fn write_outputs(records: &[FrameRecord], out: &Path, save_txt: bool, fps: f64) -> anyhow::Result<()> {
     outputs::write_csv(records, &out.join("targets.csv"))?;
+    outputs::write_tracks(records, fps, &out.join("tracks.csv"))?;
     outputs::write_coco_predictions(records, &out.join("predictions.json"))?;
     if save_txt {
         outputs::write_labels(records, &out.join("labels"))?;

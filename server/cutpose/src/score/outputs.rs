@@ -1,5 +1,7 @@
 //! Outputs derived from the journal: the per-target CSV, Ultralytics `labels/*.txt`, and
-//! COCO-format `predictions.json`.
+//! COCO-format `predictions.json`, and `tracks.csv`: the frames as one sequence, targets
+//! tracked across them with the stream tracker (seed 001's multi-frame selection for grape
+//! targets, then the low-pass).
 
 use std::path::Path;
 
@@ -107,4 +109,60 @@ pub fn write_coco_predictions(records: &[FrameRecord], path: &Path) -> anyhow::R
         }
     }
     write_atomic(path, &serde_json::to_vec_pretty(&out)?)
+}
+
+/// Follows targets across the frames (in key order, `1/fps` s apart) with the stream
+/// tracker and writes one row per target with its track and filtered cut point.
+pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::Result<()> {
+    use cutpose_core::grape::GrapeMethod;
+    use cutpose_core::track::{Observation, Tracker, TrackerConfig};
+
+    let dt = if fps.is_finite() && fps > 0.0 { 1.0 / fps } else { 1.0 / 30.0 };
+    let mut tracker = Tracker::new(TrackerConfig::default());
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "frame",
+        "target",
+        "track_id",
+        "consecutive_frames",
+        "method",
+        "raw_x_m",
+        "raw_y_m",
+        "raw_z_m",
+        "filtered_x_m",
+        "filtered_y_m",
+        "filtered_z_m",
+    ])?;
+    let num = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
+    for (k, r) in records.iter().enumerate().filter(|(_, r)| r.error.is_none()) {
+        let observations: Vec<Observation> = r
+            .targets
+            .iter()
+            .map(|t| Observation {
+                class_id: t.class_id,
+                bbox: t.bbox,
+                point: t.cut_pose.as_ref().map(|p| p.position),
+                grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
+            })
+            .collect();
+        let estimates = tracker.update(Some(k as f64 * dt), &observations);
+        for (i, (t, e)) in r.targets.iter().zip(&estimates).enumerate() {
+            let raw = e.point_raw;
+            let filtered = e.point;
+            w.write_record([
+                r.frame.clone(),
+                i.to_string(),
+                e.track_id.to_string(),
+                e.consecutive_frames.to_string(),
+                t.cut_pose.as_ref().map(|p| p.method.clone()).unwrap_or_default(),
+                num(raw.map(|p| p[0])),
+                num(raw.map(|p| p[1])),
+                num(raw.map(|p| p[2])),
+                num(filtered.map(|p| p[0])),
+                num(filtered.map(|p| p[1])),
+                num(filtered.map(|p| p[2])),
+            ])?;
+        }
+    }
+    write_atomic(path, &w.into_inner()?)
 }
