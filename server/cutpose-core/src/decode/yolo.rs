@@ -8,6 +8,22 @@ use crate::boxes::{BBox, Detection, nms};
 use crate::engine::NamedTensors;
 use crate::formats::ModelFormat;
 
+/// Image `b` of `output0` [B, R, C] as a 2D view, checked (and `C` when `cols` is given).
+fn output0_of_image<'a>(
+    outputs: &'a NamedTensors,
+    b: usize,
+    format: ModelFormat,
+    cols: Option<usize>,
+) -> Result<ArrayView2<'a, f32>, DecodeError> {
+    let out = f32_output(outputs, "output0", format)?;
+    if out.ndim() != 3 || b >= out.shape()[0] || cols.is_some_and(|c| out.shape()[2] != c) {
+        return Err(DecodeError { format, reason: format!("output0 has shape {:?}", out.shape()) });
+    }
+    out.index_axis(Axis(0), b)
+        .into_dimensionality::<ndarray::Ix2>()
+        .map_err(|e| DecodeError { format, reason: e.to_string() })
+}
+
 /// Anchor-based layouts: candidates above `conf`, then per-class NMS. Boxes stay in input
 /// pixels here; the caller maps them back.
 pub(super) fn decode_anchors(
@@ -16,14 +32,7 @@ pub(super) fn decode_anchors(
     ctx: &DetectorContext<'_>,
 ) -> Result<Vec<Object>, DecodeError> {
     let format = ctx.format;
-    let out = f32_output(outputs, "output0", format)?;
-    if out.ndim() != 3 || b >= out.shape()[0] {
-        return Err(DecodeError { format, reason: format!("output0 has shape {:?}", out.shape()) });
-    }
-    let view = out.index_axis(Axis(0), b);
-    let view = view
-        .into_dimensionality::<ndarray::Ix2>()
-        .map_err(|e| DecodeError { format, reason: e.to_string() })?;
+    let view = output0_of_image(outputs, b, format, None)?;
     // Rows = anchors, columns = channels, whatever the export's memory order.
     let rows: ArrayView2<f32> = if format == ModelFormat::Yolov5 { view } else { view.t() };
     let channels = rows.shape()[1];
@@ -89,13 +98,9 @@ pub(super) fn decode_end2end(
     b: usize,
     ctx: &DetectorContext<'_>,
 ) -> Result<Vec<Object>, DecodeError> {
-    let format = ctx.format;
-    let out = f32_output(outputs, "output0", format)?;
-    if out.ndim() != 3 || out.shape()[2] != 6 || b >= out.shape()[0] {
-        return Err(DecodeError { format, reason: format!("output0 has shape {:?}", out.shape()) });
-    }
+    let rows = output0_of_image(outputs, b, ctx.format, Some(6))?;
     let mut objects = Vec::new();
-    for (i, row) in out.index_axis(Axis(0), b).outer_iter().enumerate() {
+    for (i, row) in rows.outer_iter().enumerate() {
         if row[4] > ctx.nms.conf && row[4].is_finite() && row[5] >= 0.0 && objects.len() < ctx.nms.max_det {
             objects.push(Object {
                 detection: Detection {
