@@ -7,7 +7,7 @@ use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Colour-camera intrinsics (depth is aligned to colour, so these apply to both).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CameraIntrinsics {
     /// Focal length along x, pixels.
     pub fx: f64,

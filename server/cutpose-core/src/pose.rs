@@ -80,7 +80,7 @@ pub fn direction_from_yaw_pitch_deg(yaw_deg: f64, pitch_deg: f64) -> Vector3<f64
 
 /// A cut pose as the API returns it: metres and unit quaternions, camera frame, and the
 /// same in the robot base frame when the caller gave `base_from_camera`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CutPose {
     /// Cut point, camera frame, metres.
     pub position: [f64; 3],

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::pose::CutPose;
 
 /// A keypoint in image pixels, with its 3D position when depth allowed it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Keypoint {
     /// Name from the keypoint model (`abscission`, `calyx`, …).
     pub name: String,
@@ -18,7 +18,7 @@ pub struct Keypoint {
 }
 
 /// One detected object and, when it could be computed, where to cut it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Target {
     /// Class name.
     pub class: String,

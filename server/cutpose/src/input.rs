@@ -62,7 +62,7 @@ pub fn decode_rgb(bytes: &[u8]) -> Result<RgbImage, ServiceError> {
 }
 
 /// How a raw (non-PNG) depth part is laid out.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RawDepth {
     /// `u16` (units of `depth_scale`) or `f32` (metres), little-endian.
@@ -74,7 +74,7 @@ pub struct RawDepth {
 }
 
 /// Element type of raw depth.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum RawDepthType {
     /// Little-endian u16 in units of `depth_scale`.

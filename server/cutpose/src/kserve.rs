@@ -33,7 +33,7 @@ pub const MODEL_VERSION: &str = "1";
 pub const EXTENSIONS: [&str; 1] = ["binary_tensor_data"];
 
 /// `GET /v2` and `ServerMetadata`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ServerMetadata {
     /// [`SERVER_NAME`].
     pub name: String,
@@ -53,7 +53,7 @@ pub fn server_metadata() -> ServerMetadata {
 }
 
 /// One tensor of model metadata.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct TensorMetadata {
     /// Name in the graph.
     pub name: String,
@@ -74,7 +74,7 @@ impl From<&TensorInfo> for TensorMetadata {
 }
 
 /// `GET /v2/models/{name}` and `ModelMetadata`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ModelMetadata {
     /// The model.
     pub name: String,

@@ -72,7 +72,7 @@ impl Default for ServiceConfig {
 }
 
 /// Per-request options (the `options` part); unknown keys are refused.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RequestOptions {
     /// `tomato` (default) or `grape`.
@@ -133,7 +133,7 @@ pub struct FrameRequest {
 }
 
 /// The answer to one frame.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct CutPoseResponse {
     /// Every target found.
     pub targets: Vec<Target>,

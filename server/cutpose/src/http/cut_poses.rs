@@ -62,6 +62,22 @@ fn server_timing(resp: &CutPoseResponse) -> Option<HeaderValue> {
 }
 
 /// The handler.
+#[utoipa::path(post, path = "/v1/cut-poses", operation_id = "cut_poses", tag = "cut-poses",
+    request_body(content = inline(super::openapi::CutPoseForm), content_type = "multipart/form-data",
+        description = "Parts `rgb` (required), `depth`, `camera` (required with depth) and `options`."),
+    responses(
+        (status = 200, description = "The targets found and their cut poses", body = CutPoseResponse,
+            headers(("server-timing" = String, description = "Per-stage milliseconds"))),
+        (status = 400, description = "Not multipart, a part missing or unknown, JSON that does not parse, an image that does not decode", body = super::ErrorBody),
+        (status = 404, description = "No such model or pipeline", body = super::ErrorBody),
+        (status = 413, description = "The body or an image is over its limit", body = super::ErrorBody),
+        (status = 415, description = "Not multipart/form-data, or an image neither PNG nor JPEG", body = super::ErrorBody),
+        (status = 422, description = "Well-formed but invalid values (8-bit depth, sizes that differ, fx <= 0, options out of range)", body = super::ErrorBody),
+        (status = 429, description = "Too many requests in flight; retry after `Retry-After` seconds", body = super::ErrorBody,
+            headers(("retry-after" = String))),
+        (status = 503, description = "Models still loading, shutting down, or the deadline passed", body = super::ErrorBody,
+            headers(("retry-after" = String))),
+    ))]
 pub async fn handler(
     State(service): State<Service>,
     multipart: Result<Multipart, MultipartRejection>,

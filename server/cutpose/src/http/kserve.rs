@@ -18,7 +18,7 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use bytes::Bytes;
 use cutpose_core::engine::{NamedTensors, Tensor};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value, json};
 
 use super::HttpError;
@@ -49,21 +49,35 @@ fn path(p: Result<Path<ModelPath>, PathRejection>) -> Result<ModelPath, ServiceE
 }
 
 /// `GET /v2`: server metadata.
+#[utoipa::path(get, path = "/v2", operation_id = "kserve_server_metadata", tag = "kserve", responses(
+    (status = 200, description = "Server metadata", body = kserve::ServerMetadata)))]
 pub async fn server_metadata() -> Json<kserve::ServerMetadata> {
     Json(kserve::server_metadata())
 }
 
 /// `GET /v2/health/live`: 200 while the process answers.
+#[utoipa::path(get, path = "/v2/health/live", operation_id = "kserve_live", tag = "kserve", responses(
+    (status = 200, description = "The process answers (empty body)")))]
 pub async fn live() -> StatusCode {
     StatusCode::OK
 }
 
 /// `GET /v2/health/ready`: 200 once every model is loaded and warm, else 503.
+#[utoipa::path(get, path = "/v2/health/ready", operation_id = "kserve_ready", tag = "kserve", responses(
+    (status = 200, description = "Every model is loaded and warm (empty body)"),
+    (status = 503, description = "Still loading (empty body)")))]
 pub async fn ready(State(service): State<Service>) -> StatusCode {
     if service.is_ready() { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE }
 }
 
 /// `GET /v2/models/{name}[/versions/{version}]`: model metadata.
+#[utoipa::path(get, path = "/v2/models/{name}", operation_id = "kserve_model_metadata", tag = "kserve",
+    params(("name" = String, Path, description = "The model", example = "tomato-det")),
+    responses(
+    (status = 200, description = "The model's metadata", body = kserve::ModelMetadata),
+    (status = 400, description = "Malformed: a bad model path, JSON or tensor framing", body = super::ErrorBody),
+    (status = 404, description = "No such model or version", body = super::ErrorBody),
+    (status = 503, description = "Models still loading", body = super::ErrorBody)))]
 pub async fn model_metadata(
     State(service): State<Service>,
     p: Result<Path<ModelPath>, PathRejection>,
@@ -74,6 +88,13 @@ pub async fn model_metadata(
 
 /// `GET /v2/models/{name}[/versions/{version}]/ready`: 200 when the model is ready, 503
 /// while loading, 404 for an unknown model.
+#[utoipa::path(get, path = "/v2/models/{name}/ready", operation_id = "kserve_model_ready", tag = "kserve",
+    params(("name" = String, Path, description = "The model", example = "tomato-det")),
+    responses(
+    (status = 200, description = "The model is ready (empty body)"),
+    (status = 400, description = "Malformed: a bad model path, JSON or tensor framing", body = super::ErrorBody),
+    (status = 404, description = "No such model or version", body = super::ErrorBody),
+    (status = 503, description = "Models still loading", body = super::ErrorBody)))]
 pub async fn model_ready(
     State(service): State<Service>,
     p: Result<Path<ModelPath>, PathRejection>,
@@ -87,33 +108,85 @@ pub async fn model_ready(
 }
 
 /// One input of the JSON request.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[schema(as = InferInput)]
 struct InputJson {
+    /// The graph input.
     name: String,
+    /// Dimensions.
     shape: Vec<i64>,
+    /// `FP32`, `INT64` or `INT32`.
     datatype: String,
+    /// `binary_data_size`: the input's bytes follow the JSON header.
     #[serde(default)]
+    #[schema(value_type = Object)]
     parameters: Map<String, Value>,
+    /// The elements, flat or nested row-major (absent with `binary_data_size`).
     data: Option<Value>,
 }
 
 /// One requested output.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[schema(as = InferRequestedOutput)]
 struct OutputJson {
+    /// The graph output.
     name: String,
+    /// `binary_data`: return this output as binary.
     #[serde(default)]
+    #[schema(value_type = Object)]
     parameters: Map<String, Value>,
 }
 
 /// The JSON request (extension fields are accepted and ignored).
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[schema(as = InferRequest)]
 struct InferRequestJson {
+    /// Echoed in the response.
     id: Option<String>,
+    /// `binary_data_output`: return every output as binary.
     #[serde(default)]
+    #[schema(value_type = Object)]
     parameters: Map<String, Value>,
+    /// The inputs.
     inputs: Vec<InputJson>,
+    /// The outputs to return (all, in graph order, when empty).
     #[serde(default)]
     outputs: Vec<OutputJson>,
+}
+
+/// One output of the response.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+#[schema(as = InferOutput)]
+struct OutputTensorJson {
+    /// The graph output.
+    name: String,
+    /// `FP32`, `INT64` or `INT32`.
+    datatype: &'static str,
+    /// Dimensions.
+    shape: Vec<i64>,
+    /// `binary_data_size` when the output is binary (its bytes follow the JSON header).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    parameters: Option<Value>,
+    /// The elements, flat row-major; NaN and infinity are `null` (ask for binary to keep them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Vec<Option<f64>>>)]
+    data: Option<Value>,
+}
+
+/// The JSON response (or the JSON header of a binary one).
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+#[schema(as = InferResponse)]
+struct InferResponseJson {
+    /// The model.
+    model_name: String,
+    /// Always `1`.
+    model_version: &'static str,
+    /// The request's `id`, when it had one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    id: Option<String>,
+    /// The outputs.
+    outputs: Vec<OutputTensorJson>,
 }
 
 fn bool_param(params: &Map<String, Value>, key: &str) -> Result<Option<bool>, ServiceError> {
@@ -242,6 +315,28 @@ fn json_data(tensor: &Tensor) -> Value {
 }
 
 /// `POST /v2/models/{name}[/versions/{version}]/infer`.
+#[utoipa::path(post, path = "/v2/models/{name}/infer", operation_id = "kserve_infer", tag = "kserve",
+    params(
+        ("name" = String, Path, description = "The model", example = "tomato-det"),
+        ("inference-header-content-length" = Option<u64>, Header,
+            description = "With binary tensor data: the length of the JSON header; the binary data follows it"),
+    ),
+    request_body(content(
+        (InferRequestJson = "application/json"),
+        ("application/octet-stream"),
+    ), description = "JSON tensors; or, with `Inference-Header-Content-Length`, the JSON header then the binary data of every input with `parameters.binary_data_size`"),
+    responses(
+    (status = 200, description = "The outputs: JSON, or the JSON header then binary data (`Inference-Header-Content-Length` gives its length)",
+        content(
+            (InferResponseJson = "application/json"),
+            (Vec<u8> = "application/octet-stream"),
+        )),
+    (status = 400, description = "Malformed: a bad model path, JSON or tensor framing", body = super::ErrorBody),
+    (status = 404, description = "No such model or version", body = super::ErrorBody),
+    (status = 413, description = "The body is over the size limit", body = super::ErrorBody),
+    (status = 422, description = "A shape the graph refuses", body = super::ErrorBody),
+    (status = 429, description = "Too many requests in flight", body = super::ErrorBody, headers(("retry-after" = String))),
+    (status = 503, description = "Models still loading, or the deadline passed", body = super::ErrorBody, headers(("retry-after" = String)))))]
 pub async fn infer(
     State(service): State<Service>,
     p: Result<Path<ModelPath>, PathRejection>,
@@ -274,30 +369,33 @@ pub async fn infer(
     let outputs = kserve::infer(&service, &p.name, p.version(), inputs, &requested).await?;
 
     let mut tail = Vec::new();
-    let outputs_json: Vec<Value> = outputs
+    let outputs_json: Vec<OutputTensorJson> = outputs
         .iter()
         .map(|(name, tensor)| {
             let binary = binary_of.iter().find(|(n, _)| n == name).map_or(all_binary, |(_, b)| *b);
-            let mut out =
-                json!({"name": name, "datatype": tensor.datatype(), "shape": kserve::dims_of(tensor)});
+            let mut out = OutputTensorJson {
+                name: name.clone(),
+                datatype: tensor.datatype(),
+                shape: kserve::dims_of(tensor),
+                parameters: None,
+                data: None,
+            };
             if binary {
                 let bytes = kserve::tensor_to_le_bytes(tensor);
-                out["parameters"] = json!({"binary_data_size": bytes.len()});
+                out.parameters = Some(json!({"binary_data_size": bytes.len()}));
                 tail.extend_from_slice(&bytes);
             } else {
-                out["data"] = json_data(tensor);
+                out.data = Some(json_data(tensor));
             }
             out
         })
         .collect();
-    let mut header_json = json!({
-        "model_name": p.name,
-        "model_version": kserve::MODEL_VERSION,
-        "outputs": outputs_json,
-    });
-    if let Some(id) = request.id {
-        header_json["id"] = Value::String(id);
-    }
+    let header_json = InferResponseJson {
+        model_name: p.name,
+        model_version: kserve::MODEL_VERSION,
+        id: request.id,
+        outputs: outputs_json,
+    };
     let mut bytes = serde_json::to_vec(&header_json)
         .map_err(|e| ServiceError::Internal(format!("encoding the inference response: {e}")))?;
     if tail.is_empty() {

@@ -5,11 +5,13 @@
 //! - [`health`] — `/health/live`, `/health/ready`.
 //! - [`models`] — `GET /v1/models`, `GET /metrics`.
 //! - [`kserve`] — the KServe v2 / Open Inference Protocol under `/v2`.
+//! - [`openapi`] — the OpenAPI document of all of it, `GET /openapi.json`.
 
 mod cut_poses;
 mod health;
 pub mod kserve;
 mod models;
+pub mod openapi;
 
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
@@ -17,13 +19,13 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use serde_json::json;
+use serde::Serialize;
 
 use crate::error::ServiceError;
 use crate::service::Service;
 
 /// Routes counted in `cutpose_requests_total`, pre-registered at start.
-pub const ROUTES: [&str; 10] = [
+pub const ROUTES: [&str; 11] = [
     "/v1/cut-poses",
     "/v1/models",
     "/health/live",
@@ -33,6 +35,7 @@ pub const ROUTES: [&str; 10] = [
     "/v2/health/ready",
     "/v2/models/{name}/infer",
     "/v2/models/{name}/versions/{version}/infer",
+    "/openapi.json",
     "other",
 ];
 
@@ -63,6 +66,19 @@ pub fn status_of(e: &ServiceError) -> StatusCode {
     }
 }
 
+/// The body of every error answer.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    /// What is wrong, for a person.
+    pub error: String,
+    /// The error kind, for a program ([`ServiceError::kind`]): `malformed_request`,
+    /// `payload_too_large`, `unsupported_media_type`, `invalid_input`, `not_found`,
+    /// `overloaded`, `unavailable` or `internal`.
+    #[serde(rename = "type")]
+    #[schema(example = "invalid_input")]
+    pub kind: String,
+}
+
 /// A [`ServiceError`] as an HTTP response: `{"error": …, "type": …}`, `Retry-After` when
 /// overloaded; internal details are logged, never sent.
 pub struct HttpError(pub ServiceError);
@@ -79,7 +95,7 @@ impl IntoResponse for HttpError {
         if let ServiceError::Internal(detail) = &self.0 {
             tracing::error!(%detail, "internal error");
         }
-        let body = json!({"error": self.0.to_string(), "type": self.0.kind()});
+        let body = ErrorBody { error: self.0.to_string(), kind: self.0.kind().to_string() };
         let mut resp = (status, axum::Json(body)).into_response();
         if matches!(self.0, ServiceError::Overloaded(_) | ServiceError::Unavailable(_)) {
             resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
@@ -108,6 +124,7 @@ pub fn router(service: Service, config: &HttpConfig) -> Router {
         .route("/health/live", get(health::live))
         .route("/health/ready", get(health::ready))
         .route("/metrics", get(models::metrics))
+        .route("/openapi.json", get(openapi::document))
         .route("/v2", get(kserve::server_metadata))
         .route("/v2/health/live", get(kserve::live))
         .route("/v2/health/ready", get(kserve::ready))
