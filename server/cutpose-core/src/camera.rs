@@ -7,7 +7,11 @@ use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Colour-camera intrinsics (depth is aligned to colour, so these apply to both).
+///
+/// Unknown keys are refused when deserialising: a misspelt `depth_scale` must not fall back
+/// to its default silently.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraIntrinsics {
     /// Focal length along x, pixels.
     pub fx: f64,

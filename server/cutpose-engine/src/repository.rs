@@ -32,8 +32,19 @@ pub enum RepoError {
         reason: String,
     },
     /// The manifest is invalid.
-    #[error(transparent)]
-    Manifest(#[from] ManifestError),
+    #[error("{}: {source}", path.display())]
+    Manifest {
+        /// The manifest's path.
+        path: PathBuf,
+        /// What is wrong with it.
+        source: ManifestError,
+    },
+    /// The manifest lists no models: a repository that could serve nothing.
+    #[error("{}: lists no models (add [[models]] entries; see the README's \"Adding a model\")", path.display())]
+    Empty {
+        /// The manifest's path.
+        path: PathBuf,
+    },
     /// A model's graph cannot be opened, or does not match its entry.
     #[error("model '{model}': {reason}")]
     Model {
@@ -98,6 +109,8 @@ pub struct ModelCheck {
     pub name: String,
     /// The model as loaded, or why it was refused.
     pub result: Result<ModelInfo, String>,
+    /// What pipelines read about it, when it loaded.
+    pub spec: Option<ModelSpec>,
 }
 
 /// Every verdict of [`Repository::check`].
@@ -107,14 +120,17 @@ pub struct CheckReport {
     pub ort: OrtInfo,
     /// One line per model, in manifest order.
     pub models: Vec<ModelCheck>,
-    /// One line per pipeline: its name and `Ok` or why it is invalid.
-    pub pipelines: Vec<(String, Result<(), String>)>,
+    /// One line per pipeline: its name and its table, or why the manifest refuses it.
+    pub pipelines: Vec<(String, Result<PipelineEntry, String>)>,
 }
 
 impl CheckReport {
-    /// Whether every model and pipeline passed.
+    /// Whether every model loaded and every pipeline table is valid (the binary also checks
+    /// each pipeline's models against what the pipeline needs).
     pub fn all_ok(&self) -> bool {
-        self.models.iter().all(|m| m.result.is_ok()) && self.pipelines.iter().all(|(_, r)| r.is_ok())
+        !self.models.is_empty()
+            && self.models.iter().all(|m| m.result.is_ok())
+            && self.pipelines.iter().all(|(_, r)| r.is_ok())
     }
 }
 
@@ -137,9 +153,21 @@ impl std::fmt::Debug for Repository {
     }
 }
 
-fn read_manifest(dir: &Path) -> Result<String, RepoError> {
+fn read_manifest(dir: &Path) -> Result<(PathBuf, String), RepoError> {
     let path = dir.join(MANIFEST_FILE);
-    std::fs::read_to_string(&path).map_err(|e| RepoError::ReadManifest { path, reason: e.to_string() })
+    match std::fs::read_to_string(&path) {
+        Ok(text) => Ok((path, text)),
+        Err(e) => Err(RepoError::ReadManifest { path, reason: e.to_string() }),
+    }
+}
+
+/// ONNX Runtime's words for a file that is not an ONNX protobuf at all.
+fn open_error(path: &Path, reason: &str) -> String {
+    if reason.contains("Protobuf parsing failed") || reason.contains("INVALID_PROTOBUF") {
+        format!("{} is not an ONNX model (it does not parse as an ONNX protobuf)", path.display())
+    } else {
+        format!("ONNX Runtime cannot open {}: {reason}", path.display())
+    }
 }
 
 fn load_model(dir: &Path, entry: &ModelEntry, opts: &EngineOptions) -> Result<LoadedModel, String> {
@@ -147,8 +175,7 @@ fn load_model(dir: &Path, entry: &ModelEntry, opts: &EngineOptions) -> Result<Lo
     if !path.is_file() {
         return Err(format!("graph file {} not found", path.display()));
     }
-    let opened = session::open(&path, opts)
-        .map_err(|e| format!("ONNX Runtime cannot open {}: {e}", path.display()))?;
+    let opened = session::open(&path, opts).map_err(|e| open_error(&path, &e))?;
     let (inputs, outputs) = session::io(&opened.session);
     let props = session::metadata_props(&opened.session)
         .map_err(|e| format!("cannot read the metadata of {}: {e}", path.display()))?;
@@ -180,7 +207,12 @@ impl Repository {
     /// (`opts.ort_lib` or the search in [`crate::ortlib`]), opens every graph and checks it
     /// against its entry. The first problem is the error.
     pub fn open(dir: &Path, opts: &EngineOptions) -> Result<Repository, RepoError> {
-        let manifest = Manifest::parse(&read_manifest(dir)?)?;
+        let (path, text) = read_manifest(dir)?;
+        let manifest =
+            Manifest::parse(&text).map_err(|source| RepoError::Manifest { path: path.clone(), source })?;
+        if manifest.models.is_empty() {
+            return Err(RepoError::Empty { path });
+        }
         let ort = ortlib::ensure_loaded(opts.ort_lib.as_deref())?;
         let mut models = Vec::with_capacity(manifest.models.len());
         for entry in &manifest.models {
@@ -207,24 +239,28 @@ impl Repository {
     /// first failure (for `cutpose models check`). `Err` only when there is nothing to
     /// check: no readable manifest, not a manifest at all, or no ONNX Runtime.
     pub fn check(dir: &Path, opts: &EngineOptions) -> Result<CheckReport, RepoError> {
-        let report = manifest::parse_report(&read_manifest(dir)?)?;
+        let (path, text) = read_manifest(dir)?;
+        let report = manifest::parse_report(&text).map_err(|source| RepoError::Manifest { path, source })?;
         let ort = ortlib::ensure_loaded(opts.ort_lib.as_deref())?;
         let models = report
             .models
             .iter()
             .map(|(name, entry)| {
-                let result = match entry {
+                let loaded = match entry {
                     Err(e) => Err(match e {
                         ManifestError::Model { reason, .. } => format!("manifest: {reason}"),
                         other => other.to_string(),
                     }),
-                    Ok(entry) => load_model(dir, entry, opts).map(|m| m.info),
+                    Ok(entry) => load_model(dir, entry, opts),
                 };
-                ModelCheck { name: name.clone(), result }
+                match loaded {
+                    Ok(m) => ModelCheck { name: name.clone(), result: Ok(m.info), spec: Some(m.spec) },
+                    Err(e) => ModelCheck { name: name.clone(), result: Err(e), spec: None },
+                }
             })
             .collect();
-        let mut pipelines: Vec<(String, Result<(), String>)> =
-            report.pipelines.keys().map(|name| (name.clone(), Ok(()))).collect();
+        let mut pipelines: Vec<(String, Result<PipelineEntry, String>)> =
+            report.pipelines.into_iter().map(|(name, entry)| (name, Ok(entry))).collect();
         for e in report.pipeline_errors {
             match e {
                 ManifestError::Pipeline { pipeline, reason } => pipelines.push((pipeline, Err(reason))),

@@ -16,10 +16,11 @@ use std::time::Instant;
 
 use axum::body::Body;
 use axum::http::Request;
-use cutpose::http::{HttpConfig, ROUTES, router};
+use cutpose::http::{HttpConfig, route_names, router};
 use cutpose::metrics::Metrics;
 use cutpose::service::{Service, ServiceConfig};
 use cutpose_core::engine::Engine;
+use cutpose_core::pipeline::{ModelChoice, PipelineKind};
 use cutpose_engine::{EngineOptions, OrtEngine};
 use tower::ServiceExt;
 
@@ -55,9 +56,16 @@ async fn main() -> anyhow::Result<()> {
     let iterations: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(20);
     let engine = Arc::new(OrtEngine::open(&root.join("models/bench"), &EngineOptions::default())?);
     engine.warm_up()?;
-    let mut catalog = cutpose::serve::catalog(&engine);
-    catalog.pipelines.tomato = Some(("yolov8n-like-4".to_string(), Some("simcc-like".to_string())));
-    let service = Service::new(Metrics::new(&ROUTES)?, ServiceConfig::default());
+    let mut catalog = cutpose::serve::catalog(&engine)?;
+    catalog.pipelines.insert(
+        PipelineKind::Tomato,
+        ModelChoice {
+            detector: Some("yolov8n-like-4".to_string()),
+            keypoints: Some("simcc-like".to_string()),
+            segmenter: None,
+        },
+    );
+    let service = Service::new(Metrics::new(&route_names())?, ServiceConfig::default());
     let dynamic: Arc<dyn Engine> = engine.clone();
     service.install(dynamic, catalog);
     let app = router(service, &HttpConfig::default());

@@ -5,6 +5,8 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
+use cutpose_core::pipeline::PipelineKind;
+use cutpose_engine::Provider;
 
 /// cutpose — 6D cut poses for fruit-harvesting robots, from RGB-D frames and ONNX models.
 #[derive(Debug, Parser)]
@@ -46,8 +48,8 @@ pub struct EngineArgs {
     #[arg(long, env = "CUTPOSE_WORKERS", default_value_t = 1)]
     pub workers: usize,
     /// Execution provider: cpu or cuda (falls back to cpu, and says so, when unavailable).
-    #[arg(long, env = "CUTPOSE_PROVIDER", default_value = "cpu")]
-    pub provider: String,
+    #[arg(long, env = "CUTPOSE_PROVIDER", default_value = "cpu", value_parser = str::parse::<Provider>)]
+    pub provider: Provider,
     /// Largest batch the engine assembles from queued requests of one model.
     #[arg(long, env = "CUTPOSE_MAX_BATCH", default_value_t = 16)]
     pub max_batch: usize,
@@ -97,8 +99,8 @@ pub struct ScoreArgs {
     #[arg(long, env = "CUTPOSE_MODELS", default_value = "models")]
     pub models: PathBuf,
     /// Pipeline: tomato or grape.
-    #[arg(long, env = "CUTPOSE_PIPELINE", default_value = "tomato")]
-    pub pipeline: String,
+    #[arg(long, env = "CUTPOSE_PIPELINE", default_value = "tomato", value_parser = str::parse::<PipelineKind>)]
+    pub pipeline: PipelineKind,
     /// Camera intrinsics JSON for every frame (a `<stem>_camera.json` beside a frame wins).
     #[arg(long, env = "CUTPOSE_CAMERA")]
     pub camera: Option<PathBuf>,

@@ -2,7 +2,7 @@
 //! gRPC (in the gRPC adapter).
 
 use cutpose_core::engine::EngineError;
-use cutpose_core::pipeline::PipelineError;
+use cutpose_core::pipeline::{PipelineError, ResolveError};
 
 /// What went wrong with a request, by whose fault and how to answer.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -68,6 +68,19 @@ impl From<PipelineError> for ServiceError {
             PipelineError::Engine(e) => e.into(),
             PipelineError::BadFrame(m) => ServiceError::Invalid(m),
             PipelineError::Decode(_) | PipelineError::Config(_) => ServiceError::Internal(e.to_string()),
+        }
+    }
+}
+
+impl From<ResolveError> for ServiceError {
+    fn from(e: ResolveError) -> Self {
+        match e {
+            ResolveError::NotConfigured(_) | ResolveError::UnknownModel { .. } => {
+                ServiceError::NotFound(e.to_string())
+            }
+            ResolveError::WrongModel { .. }
+            | ResolveError::Missing { .. }
+            | ResolveError::UnusedSlot { .. } => ServiceError::Invalid(e.to_string()),
         }
     }
 }

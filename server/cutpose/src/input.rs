@@ -94,17 +94,19 @@ pub fn decode_depth(
         let n = raw.width.checked_mul(raw.height).filter(|n| *n > 0).ok_or_else(|| {
             ServiceError::Invalid(format!("raw depth size {}x{} is empty", raw.width, raw.height))
         })?;
-        let elem = match raw.dtype {
+        let elem: usize = match raw.dtype {
             RawDepthType::U16 => 2,
             RawDepthType::F32 => 4,
         };
-        if bytes.len() != n * elem {
+        // The sizes are the client's: a product that overflows is a size no body can match.
+        let needed = n.checked_mul(elem);
+        if needed != Some(bytes.len()) {
             return Err(ServiceError::Invalid(format!(
                 "raw depth {}x{} {:?} needs {} bytes, got {}",
                 raw.width,
                 raw.height,
                 raw.dtype,
-                n * elem,
+                needed.map_or_else(|| "more than 2^64".to_string(), |b| b.to_string()),
                 bytes.len()
             )));
         }
@@ -163,6 +165,12 @@ pub fn parse_json_part(part: &str, bytes: &[u8]) -> Result<serde_json::Value, Se
 /// Parses and validates the `camera` part.
 pub fn parse_camera(bytes: &[u8]) -> Result<CameraIntrinsics, ServiceError> {
     let v = parse_json_part("camera", bytes)?;
+    if !v.is_object() {
+        return Err(ServiceError::Invalid(
+            "part 'camera' must be a JSON object {\"fx\", \"fy\", \"cx\", \"cy\", \"depth_scale\"}"
+                .to_string(),
+        ));
+    }
     let camera: CameraIntrinsics = serde_json::from_value(v).map_err(|e| {
         ServiceError::Invalid(format!(
             "part 'camera' needs numbers fx, fy, cx, cy (and optional depth_scale): {e}"

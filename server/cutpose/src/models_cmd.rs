@@ -1,9 +1,14 @@
 //! `cutpose models list` and `cutpose models check`.
 
+use std::collections::HashMap;
 use std::path::Path;
 use std::process::ExitCode;
 
-use cutpose_engine::{EngineOptions, Repository};
+use cutpose_core::formats::ModelSpec;
+use cutpose_core::pipeline::{ModelChoice, PipelineKind, resolve_models};
+use cutpose_engine::{EngineOptions, ModelCheck, PipelineEntry, Repository};
+
+use crate::serve::model_choice;
 
 /// Prints every model of the repository (a table, or JSON).
 pub fn list(repo: &Path, opts: &EngineOptions, json: bool) -> anyhow::Result<ExitCode> {
@@ -42,20 +47,59 @@ pub fn list(repo: &Path, opts: &EngineOptions, json: bool) -> anyhow::Result<Exi
     Ok(ExitCode::SUCCESS)
 }
 
-/// Checks every model against its declared contract: one line per model; exit 1 on any failure.
+/// Checks every model against its declared contract and every pipeline against what it
+/// needs (the resolver requests use): one line each; exit 1 on any failure.
 pub fn check(repo: &Path, opts: &EngineOptions) -> anyhow::Result<ExitCode> {
     let report = Repository::check(repo, opts)?;
+    let mut ok = true;
+    if report.models.is_empty() {
+        println!("FAIL  {}: lists no models", repo.join(cutpose_engine::repository::MANIFEST_FILE).display());
+        ok = false;
+    }
     for m in &report.models {
         match &m.result {
             Ok(info) => println!("OK    {}  ({}, {:?})", m.name, info.format, info.role),
-            Err(reason) => println!("FAIL  {}: {reason}", m.name),
+            Err(reason) => {
+                println!("FAIL  {}: {reason}", m.name);
+                ok = false;
+            }
         }
     }
-    for (name, result) in &report.pipelines {
-        match result {
+    let specs: HashMap<String, ModelSpec> =
+        report.models.iter().filter_map(|m| m.spec.clone()).map(|s| (s.name.clone(), s)).collect();
+    for (name, table) in &report.pipelines {
+        match table
+            .as_ref()
+            .map_err(String::clone)
+            .and_then(|t| check_pipeline(name, t, &report.models, &specs))
+        {
             Ok(()) => println!("OK    pipeline {name}"),
-            Err(reason) => println!("FAIL  pipeline {name}: {reason}"),
+            Err(reason) => {
+                println!("FAIL  pipeline {name}: {reason}");
+                ok = false;
+            }
         }
     }
-    Ok(if report.all_ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
+
+/// A pipeline passes when every model it names loaded and the resolver accepts them.
+fn check_pipeline(
+    name: &str,
+    table: &PipelineEntry,
+    models: &[ModelCheck],
+    specs: &HashMap<String, ModelSpec>,
+) -> Result<(), String> {
+    for (slot, model) in table.slots() {
+        if let Some(m) = models.iter().find(|m| m.name == model)
+            && m.result.is_err()
+        {
+            return Err(format!("its {} '{model}' failed to load", slot.key()));
+        }
+    }
+    let kind: PipelineKind = name.parse()?;
+    let defaults = model_choice(table);
+    resolve_models(kind, specs, Some(&defaults), &ModelChoice::default())
+        .map(|_| ())
+        .map_err(|e| e.to_string())
 }

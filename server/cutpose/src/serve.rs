@@ -3,25 +3,25 @@
 //! from one [`Service`], and shut both down on one signal, letting requests in flight
 //! finish.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
 use cutpose_core::engine::Engine;
-use cutpose_engine::{EngineOptions, OrtEngine, Provider};
+use cutpose_core::pipeline::{ModelChoice, PipelineKind};
+use cutpose_engine::{EngineOptions, OrtEngine, PipelineEntry, Repository};
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
 use crate::cli::{EngineArgs, ServeArgs};
 use crate::http::{self, HttpConfig};
 use crate::metrics::Metrics;
-use crate::service::{Catalog, ModelIo, PipelineDefaults, Service, ServiceConfig};
+use crate::service::{Catalog, ModelIo, Service, ServiceConfig};
 
 /// Engine options from the command line.
 pub fn engine_options(args: &EngineArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<EngineOptions> {
-    let provider: Provider = args.provider.parse().map_err(|e| anyhow::anyhow!("--provider: {e}"))?;
     Ok(EngineOptions {
         ort_lib,
         intra_threads: args.intra_threads,
@@ -29,7 +29,7 @@ pub fn engine_options(args: &EngineArgs, ort_lib: Option<PathBuf>) -> anyhow::Re
         queue_capacity: args.queue_capacity.max(1),
         max_batch: args.max_batch.max(1),
         max_delay: Duration::from_micros(args.max_queue_delay_us),
-        provider,
+        provider: args.provider,
         ..EngineOptions::default()
     })
 }
@@ -39,12 +39,12 @@ pub fn load(dir: &Path, opts: &EngineOptions) -> anyhow::Result<(Arc<OrtEngine>,
     let engine =
         OrtEngine::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
     engine.warm_up().context("warming up the models")?;
-    let catalog = catalog(&engine);
+    let catalog = catalog(&engine)?;
     Ok((Arc::new(engine), catalog))
 }
 
 /// The service's view of a loaded engine.
-pub fn catalog(engine: &OrtEngine) -> Catalog {
+pub fn catalog(engine: &OrtEngine) -> anyhow::Result<Catalog> {
     let repo = engine.repository();
     let specs = repo.specs().into_iter().map(|s| (s.name.clone(), s.clone())).collect();
     let io: HashMap<String, ModelIo> = repo
@@ -52,17 +52,41 @@ pub fn catalog(engine: &OrtEngine) -> Catalog {
         .into_iter()
         .map(|m| (m.name.clone(), ModelIo { inputs: m.inputs.clone(), outputs: m.outputs.clone() }))
         .collect();
-    let tomato = repo.pipeline("tomato").and_then(|p| {
-        let det = p.detector.clone().or_else(|| p.keypoints.clone())?;
-        Some((det, p.keypoints.clone()))
-    });
-    let grape = repo.pipeline("grape").and_then(|p| Some((p.detector.clone()?, p.segmenter.clone()?)));
+    let pipelines = pipeline_defaults(repo)?;
     let listing = serde_json::json!({
         "ort": repo.ort(),
         "pipelines": repo.pipelines(),
         "models": repo.models(),
     });
-    Catalog { specs, io, pipelines: PipelineDefaults { tomato, grape }, listing }
+    let catalog = Catalog { specs, io, pipelines, listing };
+    // Refuse at load what every request would refuse: a pipeline whose models don't fit it.
+    for kind in catalog.pipelines.keys() {
+        catalog
+            .resolve(*kind, &ModelChoice::default())
+            .map_err(|e| anyhow::anyhow!("[pipelines.{kind}]: {e}"))?;
+    }
+    Ok(catalog)
+}
+
+/// The repository's `[pipelines.NAME]` tables as each pipeline's default models.
+pub fn pipeline_defaults(repo: &Repository) -> anyhow::Result<BTreeMap<PipelineKind, ModelChoice>> {
+    repo.pipelines()
+        .iter()
+        .map(|(name, entry)| {
+            let kind: PipelineKind = name.parse().map_err(|e| anyhow::anyhow!("[pipelines.{name}]: {e}"))?;
+            Ok((kind, model_choice(entry)))
+        })
+        .collect()
+}
+
+/// A manifest pipeline table's models by slot (an `instance_segmenter` is a detector that
+/// also gives masks).
+pub fn model_choice(entry: &PipelineEntry) -> ModelChoice {
+    ModelChoice {
+        detector: entry.detector.clone().or_else(|| entry.instance_segmenter.clone()),
+        keypoints: entry.keypoints.clone(),
+        segmenter: entry.segmenter.clone(),
+    }
 }
 
 /// Resolves when SIGTERM or Ctrl-C arrives.
@@ -96,7 +120,7 @@ pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<()
         TcpListener::bind(args.grpc).await.with_context(|| format!("binding gRPC on {}", args.grpc))?;
     tracing::info!(http = %http_listener.local_addr()?, grpc = %grpc_listener.local_addr()?, "listening");
 
-    let metrics = Metrics::new(&http::ROUTES).context("registering metrics")?;
+    let metrics = Metrics::new(&http::route_names()).context("registering metrics")?;
     metrics.register_grpc(&[crate::grpc::cutpose_v1::DETECT_METHOD]);
     let config = ServiceConfig {
         max_in_flight: args.max_in_flight.max(1),

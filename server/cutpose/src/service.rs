@@ -11,11 +11,14 @@ use std::time::{Duration, Instant};
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::engine::Engine;
-use cutpose_core::formats::{ModelRole, ModelSpec, TensorInfo};
+use cutpose_core::formats::{ModelSpec, TensorInfo};
+use cutpose_core::fusion::DepthFusion;
 use cutpose_core::grape::GrapeParams;
-use cutpose_core::pipeline::Timings;
-use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
-use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato};
+use cutpose_core::pipeline::grape::run_grape;
+use cutpose_core::pipeline::tomato::{TomatoParams, run_tomato};
+use cutpose_core::pipeline::{
+    ModelChoice, PipelineKind, PipelineModels, ResolveError, Timings, resolve_models,
+};
 use cutpose_core::pose::rigid_from_rows;
 use cutpose_core::target::Target;
 use serde::{Deserialize, Serialize};
@@ -24,15 +27,6 @@ use tokio::sync::Semaphore;
 use crate::error::ServiceError;
 use crate::input::{self, RawDepth};
 use crate::metrics::Metrics;
-
-/// The pipelines a repository configures, by model name.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct PipelineDefaults {
-    /// Tomato: detector and (optional) keypoint model.
-    pub tomato: Option<(String, Option<String>)>,
-    /// Grape: detector and semantic segmenter.
-    pub grape: Option<(String, String)>,
-}
 
 /// A model's graph I/O as loaded (for KServe model metadata and input checks).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -50,8 +44,8 @@ pub struct Catalog {
     pub specs: HashMap<String, ModelSpec>,
     /// Every model's graph I/O, by name.
     pub io: HashMap<String, ModelIo>,
-    /// Default models of each pipeline.
-    pub pipelines: PipelineDefaults,
+    /// Default models of each pipeline the repository configures (its `[pipelines.NAME]`).
+    pub pipelines: BTreeMap<PipelineKind, ModelChoice>,
     /// `GET /v1/models` body (what `models list` prints).
     pub listing: serde_json::Value,
 }
@@ -75,8 +69,8 @@ impl Default for ServiceConfig {
 #[derive(Debug, Clone, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RequestOptions {
-    /// `tomato` (default) or `grape`.
-    pub pipeline: Option<String>,
+    /// The pipeline to run (default tomato).
+    pub pipeline: Option<PipelineKind>,
     /// Use this detector instead of the pipeline's default.
     pub detector: Option<String>,
     /// Use this keypoint model (or `yolov8-pose` detector) instead of the default.
@@ -91,8 +85,8 @@ pub struct RequestOptions {
     pub max_det: Option<usize>,
     /// Keypoints under this score are not lifted to 3D.
     pub keypoint_threshold: Option<f32>,
-    /// `fit` (default) or `sample`.
-    pub depth_fusion: Option<String>,
+    /// How tomato keypoints are lifted to 3D (default fit).
+    pub depth_fusion: Option<DepthFusion>,
     /// Row-major 4×4 rigid transform: poses are also returned in this frame.
     pub base_from_camera: Option<[[f64; 4]; 4]>,
     /// Layout of a raw (non-PNG) depth part.
@@ -110,9 +104,21 @@ impl RequestOptions {
         }
     }
 
+    /// The models this request names, by slot.
+    pub fn models(&self) -> ModelChoice {
+        ModelChoice {
+            detector: self.detector.clone(),
+            keypoints: self.keypoints.clone(),
+            segmenter: self.segmenter.clone(),
+        }
+    }
+
     /// Parses the `options` part.
     pub fn parse(bytes: &[u8]) -> Result<Self, ServiceError> {
         let v = input::parse_json_part("options", bytes)?;
+        if !v.is_object() {
+            return Err(ServiceError::Invalid("part 'options' must be a JSON object".to_string()));
+        }
         serde_json::from_value(v).map_err(|e| ServiceError::Invalid(format!("part 'options': {e}")))
     }
 }
@@ -142,7 +148,7 @@ pub struct CutPoseResponse {
     /// Which model played which role.
     pub models: BTreeMap<String, String>,
     /// The pipeline that ran.
-    pub pipeline: String,
+    pub pipeline: PipelineKind,
     /// `[width, height]` of the frame.
     pub image_size: [u32; 2],
     /// Stage timings in order, for `Server-Timing`.
@@ -262,8 +268,15 @@ fn check_unit(name: &str, v: Option<f32>) -> Result<(), ServiceError> {
     }
 }
 
-fn spec<'a>(catalog: &'a Catalog, name: &str, role: &str) -> Result<&'a ModelSpec, ServiceError> {
-    catalog.specs.get(name).ok_or_else(|| ServiceError::NotFound(format!("no {role} model named '{name}'")))
+impl Catalog {
+    /// The models `kind` runs with these overrides: the one resolver, shared with `score`.
+    pub fn resolve(
+        &self,
+        kind: PipelineKind,
+        overrides: &ModelChoice,
+    ) -> Result<PipelineModels<'_>, ResolveError> {
+        resolve_models(kind, &self.specs, self.pipelines.get(&kind), overrides)
+    }
 }
 
 /// Decodes the frame and runs the chosen pipeline (blocking).
@@ -288,14 +301,8 @@ pub fn process_frame(
         .map(rigid_from_rows)
         .transpose()
         .map_err(|e| ServiceError::Invalid(e.to_string()))?;
-    match opts.depth_fusion.as_deref() {
-        None | Some("fit") | Some("sample") => {}
-        Some(other) => {
-            return Err(ServiceError::Invalid(format!(
-                "options.depth_fusion must be 'fit' or 'sample', got '{other}'"
-            )));
-        }
-    }
+    let kind = opts.pipeline.unwrap_or_default();
+    let models = catalog.resolve(kind, &opts.models())?;
 
     let mut timings = Timings::default();
     let frame = timings.time("decode", || -> Result<_, ServiceError> {
@@ -320,73 +327,28 @@ pub fn process_frame(
         input::frame(rgb?, depth.transpose()?, camera)
     })?;
 
-    let pipeline = opts.pipeline.as_deref().unwrap_or("tomato");
-    let mut models = BTreeMap::new();
-    let targets = match pipeline {
-        "tomato" => {
-            let (default_det, default_kp) = catalog.pipelines.tomato.clone().ok_or_else(|| {
-                ServiceError::NotFound("this repository configures no tomato pipeline".to_string())
-            })?;
-            let det = spec(catalog, opts.detector.as_deref().unwrap_or(&default_det), "detector")?;
-            let kp_name = opts.keypoints.clone().or(default_kp);
-            let kp = match &kp_name {
-                Some(n) => Some(spec(catalog, n, "keypoint")?),
-                None => None,
-            };
-            // A pose model named as the keypoint source supplies keypoints and boxes at once.
-            let (det, kp) = match kp {
-                Some(k) if k.role != ModelRole::Keypoints => (k, None),
-                other => (det, other),
-            };
-            if det.role != ModelRole::Detector && det.role != ModelRole::InstanceSegmenter {
-                return Err(ServiceError::Invalid(format!("model '{}' is not a detector", det.name)));
-            }
-            models.insert("detector".to_string(), det.name.clone());
-            if let Some(k) = kp {
-                models.insert("keypoints".to_string(), k.name.clone());
-            }
-            let tm = TomatoModels { detector: det, keypoints: kp };
+    let targets = match models {
+        PipelineModels::Tomato(tm) => {
             let mut params = TomatoParams::for_models(&tm);
-            params.nms = opts.nms_for(det);
+            params.nms = opts.nms_for(tm.detector);
             if let Some(t) = opts.keypoint_threshold {
                 params.keypoint_threshold = t;
             }
             params.base_from_camera = base;
-            if let Some(mode) = &opts.depth_fusion {
-                params.depth_fusion = mode.parse().map_err(ServiceError::Invalid)?;
-            }
+            params.depth_fusion = opts.depth_fusion.unwrap_or_default();
             run_tomato(&frame, &tm, &params, engine, &mut timings)?
         }
-        "grape" => {
-            let (default_det, default_seg) = catalog.pipelines.grape.clone().ok_or_else(|| {
-                ServiceError::NotFound("this repository configures no grape pipeline".to_string())
-            })?;
-            let det = spec(catalog, opts.detector.as_deref().unwrap_or(&default_det), "detector")?;
-            let seg = spec(catalog, opts.segmenter.as_deref().unwrap_or(&default_seg), "segmenter")?;
-            if seg.role != ModelRole::SemanticSegmenter {
-                return Err(ServiceError::Invalid(format!(
-                    "model '{}' is not a semantic segmenter",
-                    seg.name
-                )));
-            }
-            models.insert("detector".to_string(), det.name.clone());
-            models.insert("segmenter".to_string(), seg.name.clone());
-            let nms = opts.nms_for(det);
-            let gm = GrapeModels { detector: det, segmenter: seg };
+        PipelineModels::Grape(gm) => {
+            let nms = opts.nms_for(gm.detector);
             run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
-        }
-        other => {
-            return Err(ServiceError::Invalid(format!(
-                "options.pipeline must be 'tomato' or 'grape', got '{other}'"
-            )));
         }
     };
     timings.add("total", start.elapsed().as_secs_f64() * 1e3);
     Ok(CutPoseResponse {
         targets,
         timings_ms: timings.stages.iter().cloned().collect(),
-        models,
-        pipeline: pipeline.to_string(),
+        models: models.roles(),
+        pipeline: kind,
         image_size: [frame.width(), frame.height()],
         stages: timings.stages,
     })

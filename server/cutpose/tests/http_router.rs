@@ -7,10 +7,11 @@ use std::sync::Arc;
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
-use cutpose::http::{HttpConfig, ROUTES, router};
+use cutpose::http::{HttpConfig, route_names, router};
 use cutpose::metrics::Metrics;
-use cutpose::service::{Catalog, PipelineDefaults, Service, ServiceConfig};
+use cutpose::service::{Catalog, Service, ServiceConfig};
 use cutpose_core::formats::{ModelFormat, ModelRole, ModelSpec};
+use cutpose_core::pipeline::{ModelChoice, PipelineKind};
 use cutpose_core::testing::{FakeEngine, planted_detector, planted_simcc, spec};
 use image::{DynamicImage, ImageFormat};
 use tower::ServiceExt;
@@ -25,10 +26,14 @@ fn service() -> Service {
     let catalog = Catalog {
         specs,
         io: HashMap::new(),
-        pipelines: PipelineDefaults { tomato: Some(("det".into(), Some("kp".into()))), grape: None },
+        pipelines: [(
+            PipelineKind::Tomato,
+            ModelChoice { detector: Some("det".into()), keypoints: Some("kp".into()), segmenter: None },
+        )]
+        .into(),
         listing: serde_json::json!({"models": []}),
     };
-    let metrics = Metrics::new(&ROUTES).expect("metrics");
+    let metrics = Metrics::new(&route_names()).expect("metrics");
     let s = Service::new(metrics, ServiceConfig::default());
     s.install(Arc::new(engine), catalog);
     s
@@ -216,7 +221,7 @@ async fn base_frame_variants_come_back_with_a_transform() {
 
 #[tokio::test]
 async fn readiness_is_503_until_models_are_installed_and_metrics_are_preregistered() {
-    let metrics = Metrics::new(&ROUTES).expect("metrics");
+    let metrics = Metrics::new(&route_names()).expect("metrics");
     let s = Service::new(metrics, ServiceConfig::default());
     let app = router(s.clone(), &HttpConfig::default());
     let (status, _, _) = send(&app, Request::get("/health/ready").body(Body::empty()).expect("req")).await;

@@ -30,6 +30,17 @@ pub struct DetectorRun<'a> {
     pub num_keypoints: usize,
 }
 
+impl<'a> DetectorRun<'a> {
+    /// A run of `spec` with these thresholds. A `yolov8-pose` model is always decoded with
+    /// its keypoint channels, whether or not its keypoints are used (a SimCC model may supply
+    /// them instead): without them its output would read as `4 + nc + 3K` classes.
+    pub fn new(spec: &'a ModelSpec, nms: NmsParams) -> Self {
+        let num_keypoints =
+            if spec.format == ModelFormat::Yolov8Pose { spec.keypoint_names.len() } else { 0 };
+        Self { spec, nms, num_keypoints }
+    }
+}
+
 /// Detects objects in every image; `result[i]` belongs to `images[i]`.
 pub fn detect_batch(
     images: &[&RgbImage],

@@ -46,7 +46,7 @@ pub fn run_grape(
     if frame.rgb.width() == 0 || frame.rgb.height() == 0 {
         return Err(PipelineError::BadFrame("empty image".to_string()));
     }
-    let run = DetectorRun { spec: models.detector, nms, num_keypoints: 0 };
+    let run = DetectorRun::new(models.detector, nms);
     let objects = detect_batch(&[&frame.rgb], &run, engine, timings)?.pop().unwrap_or_default();
     let detections: Vec<_> = objects.iter().map(|o| o.detection).collect();
     let (results, t) = grape_cut_points_timed(frame, &detections, models.segmenter, engine, params)?;

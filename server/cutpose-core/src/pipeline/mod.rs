@@ -5,11 +5,13 @@
 
 mod detect;
 pub mod grape;
+pub mod models;
 pub mod tomato;
 
 use std::time::Instant;
 
 pub use detect::{DetectorRun, detect_batch};
+pub use models::{ModelChoice, PipelineKind, PipelineModels, ResolveError, Slot, resolve_models};
 
 use crate::decode::DecodeError;
 use crate::engine::EngineError;

@@ -115,12 +115,11 @@ pub fn run_tomato_batch(
             det_spec.name, det_spec.format
         )));
     }
-    let num_det_kp = if pose_from_detector { det_spec.keypoint_names.len().max(4) } else { 0 };
     let images: Vec<&RgbImage> = frames.iter().map(|f| &f.rgb).collect();
     if let Some(f) = frames.iter().find(|f| f.rgb.width() == 0 || f.rgb.height() == 0) {
         return Err(PipelineError::BadFrame(format!("empty image {}x{}", f.rgb.width(), f.rgb.height())));
     }
-    let run = DetectorRun { spec: det_spec, nms: params.nms, num_keypoints: num_det_kp };
+    let run = DetectorRun::new(det_spec, params.nms);
     let objects = detect_batch(&images, &run, engine, timings)?;
 
     // Keypoints per object: (u, v, score) in image pixels, in model order.

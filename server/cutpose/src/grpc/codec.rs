@@ -10,6 +10,8 @@ use tonic::Status;
 use tonic::codec::{DecodeBuf, Decoder};
 use tonic_prost::ProstEncoder;
 
+use crate::error::ServiceError;
+
 /// The codec the generated clients and servers use (`build.rs` names it).
 #[derive(Debug, Clone)]
 pub struct Codec<T, U>(PhantomData<(T, U)>);
@@ -48,8 +50,8 @@ impl<U: Message + Default> Decoder for StrictDecoder<U> {
     type Error = Status;
 
     fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<U>, Status> {
-        U::decode(buf)
-            .map(Some)
-            .map_err(|e| Status::invalid_argument(format!("the message is not valid protobuf: {e}")))
+        U::decode(buf).map(Some).map_err(|e| {
+            Status::from(ServiceError::Malformed(format!("the message is not valid protobuf: {e}")))
+        })
     }
 }

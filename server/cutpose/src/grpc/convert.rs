@@ -3,6 +3,8 @@
 //! service's, whichever transport a frame came by.
 
 use cutpose_core::camera::CameraIntrinsics;
+use cutpose_core::fusion::DepthFusion;
+use cutpose_core::pipeline::PipelineKind;
 use cutpose_core::pose::CutPose;
 use cutpose_core::target::{Keypoint, Target};
 use cutpose_core::track::TrackerConfig;
@@ -47,8 +49,18 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
             Some(RawDepth { dtype, width: to_usize(r.width), height: to_usize(r.height) })
         }
     };
+    let pipeline = o
+        .pipeline
+        .map(|p| {
+            p.parse::<PipelineKind>().map_err(|e| ServiceError::Invalid(format!("options.pipeline: {e}")))
+        })
+        .transpose()?;
+    let depth_fusion = o
+        .depth_fusion
+        .map(|d| d.parse::<DepthFusion>().map_err(|e| ServiceError::Invalid(format!("options.{e}"))))
+        .transpose()?;
     Ok(RequestOptions {
-        pipeline: o.pipeline,
+        pipeline,
         detector: o.detector,
         keypoints: o.keypoints,
         segmenter: o.segmenter,
@@ -56,7 +68,7 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
         iou: o.iou,
         max_det: o.max_det.map(to_usize),
         keypoint_threshold: o.keypoint_threshold,
-        depth_fusion: o.depth_fusion,
+        depth_fusion,
         base_from_camera,
         depth_raw,
     })
@@ -165,7 +177,7 @@ pub fn response(r: &CutPoseResponse) -> pb::CutPoseResponse {
         targets: r.targets.iter().map(target).collect(),
         timings_ms: r.timings_ms.iter().map(|(k, v)| (k.clone(), *v)).collect(),
         models: r.models.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
-        pipeline: r.pipeline.clone(),
+        pipeline: r.pipeline.to_string(),
         image_size: r.image_size.to_vec(),
     }
 }
@@ -203,23 +215,16 @@ pub fn list_models(c: &Catalog) -> pb::ListModelsResponse {
             }
         })
         .collect();
-    let mut pipelines = Vec::new();
-    if let Some((detector, keypoints)) = &c.pipelines.tomato {
-        pipelines.push(pb::Pipeline {
-            name: "tomato".to_string(),
-            detector: detector.clone(),
-            keypoints: keypoints.clone().unwrap_or_default(),
-            segmenter: String::new(),
-        });
-    }
-    if let Some((detector, segmenter)) = &c.pipelines.grape {
-        pipelines.push(pb::Pipeline {
-            name: "grape".to_string(),
-            detector: detector.clone(),
-            keypoints: String::new(),
-            segmenter: segmenter.clone(),
-        });
-    }
+    let pipelines = c
+        .pipelines
+        .iter()
+        .map(|(kind, m)| pb::Pipeline {
+            name: kind.to_string(),
+            detector: m.detector.clone().unwrap_or_default(),
+            keypoints: m.keypoints.clone().unwrap_or_default(),
+            segmenter: m.segmenter.clone().unwrap_or_default(),
+        })
+        .collect();
     pb::ListModelsResponse { models, pipelines, listing_json: c.listing.to_string() }
 }
 

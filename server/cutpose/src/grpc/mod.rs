@@ -102,6 +102,45 @@ impl From<ServiceError> for Status {
     }
 }
 
+/// tonic's words for a message over [`MAX_MESSAGE_BYTES`] (it answers `OUT_OF_RANGE`).
+fn is_oversize(code: Code, message: &str) -> bool {
+    code == Code::OutOfRange
+        && (message.contains("message length too large") || message.contains("too%20large"))
+}
+
+/// The status a client gets for a message tonic refused as too large: `RESOURCE_EXHAUSTED`
+/// (what grpc-go and gRPC C++ answer, and what docs/api.md promises) with the error kind, in
+/// place of tonic's `OUT_OF_RANGE`. Any other status is returned as it is.
+pub fn oversize_as_exhausted(status: Status) -> Status {
+    if is_oversize(status.code(), status.message()) {
+        ServiceError::TooLarge(format!(
+            "message over the {MAX_MESSAGE_BYTES}-byte limit: {}",
+            status.message()
+        ))
+        .into()
+    } else {
+        status
+    }
+}
+
+/// [`oversize_as_exhausted`] for unary calls, whose decode errors tonic answers before any
+/// handler runs, as a trailers-only response (the status in the headers).
+fn oversize_response<B>(mut resp: axum::http::Response<B>) -> axum::http::Response<B> {
+    let headers = resp.headers();
+    let code = headers
+        .get("grpc-status")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<i32>().ok())
+        .map(Code::from_i32);
+    let message = headers.get("grpc-message").and_then(|v| v.to_str().ok()).unwrap_or_default();
+    if code.is_some_and(|c| is_oversize(c, message)) {
+        let h = resp.headers_mut();
+        h.insert("grpc-status", axum::http::HeaderValue::from(Code::ResourceExhausted as i32));
+        h.insert(ERROR_TYPE_KEY, axum::http::HeaderValue::from_static("payload_too_large"));
+    }
+    resp
+}
+
 /// Sets a status on a reporter nobody else holds yet, without a runtime: its lock is free,
 /// so the future completes on its first poll.
 fn set_status_now(reporter: &HealthReporter, name: &str, status: ServingStatus) {
@@ -215,6 +254,7 @@ pub async fn serve(
         conn
     });
     let result = tonic::transport::Server::builder()
+        .layer(tower::util::MapResponseLayer::new(oversize_response))
         .add_routes(routes)
         .serve_with_incoming_shutdown(incoming, shutdown)
         .await;

@@ -186,7 +186,7 @@ async fn run(
             Ok(None) => return,
             Err(status) => {
                 // The framing is lost (or the client went away): end the stream.
-                let _ = tx.send(Err(status)).await;
+                let _ = tx.send(Err(super::oversize_as_exhausted(status))).await;
                 return;
             }
         };

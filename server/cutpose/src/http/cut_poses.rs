@@ -25,8 +25,12 @@ async fn read_parts(mut multipart: Multipart) -> Result<FrameRequest, ServiceErr
     let mut req = FrameRequest::default();
     let mut have_rgb = false;
     let mut options = None;
+    let mut seen = std::collections::HashSet::new();
     while let Some(field) = multipart.next_field().await.map_err(multipart_error)? {
         let name = field.name().unwrap_or_default().to_string();
+        if !seen.insert(name.clone()) {
+            return Err(ServiceError::Malformed(format!("part '{name}' is given more than once")));
+        }
         let bytes = field.bytes().await.map_err(multipart_error)?.to_vec();
         match name.as_str() {
             "rgb" => {

@@ -16,25 +16,38 @@ use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
+use axum::routing::{MethodRouter, get, post};
 use serde_json::json;
 
 use crate::error::ServiceError;
 use crate::service::Service;
 
-/// Routes counted in `cutpose_requests_total`, pre-registered at start.
-pub const ROUTES: [&str; 10] = [
-    "/v1/cut-poses",
-    "/v1/models",
-    "/health/live",
-    "/health/ready",
-    "/metrics",
-    "/v2/health/live",
-    "/v2/health/ready",
-    "/v2/models/{name}/infer",
-    "/v2/models/{name}/versions/{version}/infer",
-    "other",
-];
+/// Every route the router serves, with its handler: the one list both the router and the
+/// route label of the request metrics are made from.
+fn routes() -> Vec<(&'static str, MethodRouter<Service>)> {
+    vec![
+        ("/v1/cut-poses", post(cut_poses::handler)),
+        ("/v1/models", get(models::list)),
+        ("/health/live", get(health::live)),
+        ("/health/ready", get(health::ready)),
+        ("/metrics", get(models::metrics)),
+        ("/v2", get(kserve::server_metadata)),
+        ("/v2/health/live", get(kserve::live)),
+        ("/v2/health/ready", get(kserve::ready)),
+        ("/v2/models/{name}", get(kserve::model_metadata)),
+        ("/v2/models/{name}/versions/{version}", get(kserve::model_metadata)),
+        ("/v2/models/{name}/ready", get(kserve::model_ready)),
+        ("/v2/models/{name}/versions/{version}/ready", get(kserve::model_ready)),
+        ("/v2/models/{name}/infer", post(kserve::infer)),
+        ("/v2/models/{name}/versions/{version}/infer", post(kserve::infer)),
+    ]
+}
+
+/// The `route` label values of the request metrics: every route, then `other` (no route
+/// matched).
+pub fn route_names() -> Vec<&'static str> {
+    routes().into_iter().map(|(path, _)| path).chain(["other"]).collect()
+}
 
 /// HTTP settings.
 #[derive(Debug, Clone)]
@@ -91,7 +104,8 @@ impl IntoResponse for HttpError {
 async fn count_requests(State(service): State<Service>, req: Request, next: Next) -> Response {
     let route = req.extensions().get::<MatchedPath>().map(|p| p.as_str().to_string());
     let resp = next.run(req).await;
-    let route = route.filter(|r| ROUTES.contains(&r.as_str())).unwrap_or_else(|| "other".to_string());
+    // Every matched path is one of `routes()`, so each has a pre-registered series.
+    let route = route.unwrap_or_else(|| "other".to_string());
     service.metrics().count(&route, resp.status().as_u16());
     resp
 }
@@ -102,21 +116,9 @@ async fn fallback() -> HttpError {
 
 /// The router; tests call it with `oneshot`, `serve` binds it to a listener.
 pub fn router(service: Service, config: &HttpConfig) -> Router {
-    Router::new()
-        .route("/v1/cut-poses", post(cut_poses::handler))
-        .route("/v1/models", get(models::list))
-        .route("/health/live", get(health::live))
-        .route("/health/ready", get(health::ready))
-        .route("/metrics", get(models::metrics))
-        .route("/v2", get(kserve::server_metadata))
-        .route("/v2/health/live", get(kserve::live))
-        .route("/v2/health/ready", get(kserve::ready))
-        .route("/v2/models/{name}", get(kserve::model_metadata))
-        .route("/v2/models/{name}/versions/{version}", get(kserve::model_metadata))
-        .route("/v2/models/{name}/ready", get(kserve::model_ready))
-        .route("/v2/models/{name}/versions/{version}/ready", get(kserve::model_ready))
-        .route("/v2/models/{name}/infer", post(kserve::infer))
-        .route("/v2/models/{name}/versions/{version}/infer", post(kserve::infer))
+    routes()
+        .into_iter()
+        .fold(Router::new(), |router, (path, handler)| router.route(path, handler))
         .fallback(fallback)
         .layer(middleware::from_fn_with_state(service.clone(), count_requests))
         .layer(DefaultBodyLimit::max(config.max_body_bytes))

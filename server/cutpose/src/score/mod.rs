@@ -35,9 +35,9 @@ use anyhow::Context;
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::frame::Frame;
 use cutpose_core::grape::GrapeParams;
-use cutpose_core::pipeline::Timings;
 use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato_batch};
+use cutpose_core::pipeline::{ModelChoice, PipelineKind, PipelineModels, Timings};
 use cutpose_core::target::Target;
 use cutpose_engine::OrtEngine;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -110,25 +110,27 @@ impl Pipeline<'_> {
     }
 }
 
-/// The grape models of the repository.
-fn grape_models(catalog: &Catalog) -> anyhow::Result<GrapeModels<'_>> {
-    let (det, seg) =
-        catalog.pipelines.grape.as_ref().context("the repository configures no [pipelines.grape]")?;
-    let detector = catalog.specs.get(det).with_context(|| format!("no model '{det}'"))?;
-    let segmenter = catalog.specs.get(seg).with_context(|| format!("no model '{seg}'"))?;
-    Ok(GrapeModels { detector, segmenter })
-}
-
-/// The tomato models of the repository.
-fn tomato_models<'a>(catalog: &'a Catalog) -> anyhow::Result<TomatoModels<'a>> {
-    let (det, kp) =
-        catalog.pipelines.tomato.as_ref().context("the repository configures no [pipelines.tomato]")?;
-    let detector = catalog.specs.get(det).with_context(|| format!("no model '{det}'"))?;
-    let keypoints = match kp {
-        Some(k) => Some(catalog.specs.get(k).with_context(|| format!("no model '{k}'"))?),
-        None => None,
-    };
-    Ok(TomatoModels { detector, keypoints })
+impl<'a> Pipeline<'a> {
+    /// The run's pipeline from the one resolver the service uses, with `--conf` on top.
+    fn resolve(catalog: &'a Catalog, kind: PipelineKind, conf: Option<f32>) -> anyhow::Result<Self> {
+        let models = catalog.resolve(kind, &ModelChoice::default()).map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(match models {
+            PipelineModels::Tomato(models) => {
+                let mut params = TomatoParams::for_models(&models);
+                if let Some(c) = conf {
+                    params.nms.conf = c;
+                }
+                Pipeline::Tomato(models, params)
+            }
+            PipelineModels::Grape(models) => {
+                let mut nms = models.detector.nms;
+                if let Some(c) = conf {
+                    nms.conf = c;
+                }
+                Pipeline::Grape(models, nms, GrapeParams::default())
+            }
+        })
+    }
 }
 
 /// Runs `cutpose score`.
@@ -153,26 +155,8 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     let engine = OrtEngine::open(&args.models, &opts)
         .with_context(|| format!("loading model repository {}", args.models.display()))?;
     engine.warm_up().context("warming up the models")?;
-    let catalog = crate::serve::catalog(&engine);
-    let pipeline = match args.pipeline.as_str() {
-        "tomato" => {
-            let models = tomato_models(&catalog)?;
-            let mut params = TomatoParams::for_models(&models);
-            if let Some(c) = args.conf {
-                params.nms.conf = c;
-            }
-            Pipeline::Tomato(models, params)
-        }
-        "grape" => {
-            let models = grape_models(&catalog)?;
-            let mut nms = models.detector.nms;
-            if let Some(c) = args.conf {
-                nms.conf = c;
-            }
-            Pipeline::Grape(models, nms, GrapeParams::default())
-        }
-        other => anyhow::bail!("--pipeline must be 'tomato' or 'grape' (got '{other}')"),
-    };
+    let catalog = crate::serve::catalog(&engine)?;
+    let pipeline = Pipeline::resolve(&catalog, args.pipeline, args.conf)?;
 
     let bar = ProgressBar::with_draw_target(
         Some(frames.len() as u64),

@@ -9,11 +9,12 @@ use std::sync::Arc;
 
 use axum::body::Body;
 use axum::http::{HeaderMap, Request, StatusCode};
-use cutpose::http::ROUTES;
+use cutpose::http::route_names;
 use cutpose::metrics::Metrics;
-use cutpose::service::{Catalog, ModelIo, PipelineDefaults, Service, ServiceConfig};
+use cutpose::service::{Catalog, ModelIo, Service, ServiceConfig};
 use cutpose_core::engine::{EngineError, NamedTensors, Tensor, output};
 use cutpose_core::formats::{ElementType, ModelFormat, ModelRole, ModelSpec, TensorInfo};
+use cutpose_core::pipeline::{ModelChoice, PipelineKind};
 use cutpose_core::testing::{FakeEngine, planted_detector, planted_simcc, spec};
 use image::{DynamicImage, ImageFormat};
 use ndarray::Array1;
@@ -84,14 +85,18 @@ pub fn catalog() -> Catalog {
     Catalog {
         specs,
         io,
-        pipelines: PipelineDefaults { tomato: Some(("det".into(), Some("kp".into()))), grape: None },
+        pipelines: [(
+            PipelineKind::Tomato,
+            ModelChoice { detector: Some("det".into()), keypoints: Some("kp".into()), segmenter: None },
+        )]
+        .into(),
         listing: serde_json::json!({"models": ["det", "kp", "double"]}),
     }
 }
 
 /// A service with no models yet.
 pub fn empty_service() -> Service {
-    Service::new(Metrics::new(&ROUTES).expect("metrics"), ServiceConfig::default())
+    Service::new(Metrics::new(&route_names()).expect("metrics"), ServiceConfig::default())
 }
 
 /// Installs the fake engine.
