@@ -115,12 +115,10 @@ mod tests {
     fn every_route_is_in_the_document_with_its_error_answers() {
         let doc = serde_json::to_value(openapi()).expect("serialises");
         let paths = doc["paths"].as_object().expect("paths");
-        for route in super::super::ROUTES.iter().filter(|r| **r != "other") {
-            assert!(paths.contains_key(*route), "{route} is not in the document");
-        }
-        for route in ["/v2", "/v2/models/{name}/versions/{version}/ready", "/openapi.json"] {
+        for (route, _) in super::super::routes() {
             assert!(paths.contains_key(route), "{route} is not in the document");
         }
+        assert_eq!(paths.len(), super::super::routes().len(), "the document has routes the router lacks");
         let post = &paths["/v1/cut-poses"]["post"];
         let form = &post["requestBody"]["content"]["multipart/form-data"]["schema"];
         assert!(form.is_object(), "{post}");
