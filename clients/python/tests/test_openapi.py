@@ -35,7 +35,9 @@ def test_schemathesis_finds_no_answer_off_the_schema(http_url, tmp_path):
         "--phases", "examples,coverage,fuzzing",
         "--max-examples", "40",
         "--seed", "17",
-        "--workers", "2",
+        # One worker: CPython 3.11 can fail compiling in two threads at once ("AST constructor
+        # recursion depth mismatch"), a runtime error in the tool, not a finding.
+        "--workers", "1",
         "--request-timeout", "30",
         "--suppress-health-check", "all",
         "--generation-database", "none",
