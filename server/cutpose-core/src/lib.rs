@@ -5,6 +5,7 @@
 //! with a fake engine and hand-computed values.
 //!
 //! # Layout
+//! - [`apple`] — apple pipeline P3: sphere Hough fruit model, grasp orientation, obstacle octree.
 //! - [`camera`] — pinhole intrinsics, deprojection (`x = (u − cx)·z/fx`).
 //! - [`depth`] — aligned depth images in metres and robust sampling at a pixel.
 //! - [`boxes`] — boxes, detections, IoU and per-class NMS.
@@ -23,6 +24,7 @@
 //! - [`eval`] — metrics against ground truth, computed as pycocotools and the papers do.
 //! - [`testing`] — fake engine and fake models for tests.
 
+pub mod apple;
 pub mod boxes;
 pub mod camera;
 pub mod decode;
