@@ -23,10 +23,10 @@ pub mod points;
 use nalgebra::{Isometry3, Point3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use crate::fusion::sphere::Sphere;
+use crate::fusion::sphere::{Sphere, SphereFitParams, fit_sphere_robust};
 use crate::pose::CutPose;
 
-pub use grasp::{Grasp, grasp_orientation};
+pub use grasp::{Grasp, Weighting, grasp_orientation};
 pub use hough::{HoughParams, HoughSphere, sphere_hough};
 pub use octree::{Obstacle, ObstacleLabels, OctreeParams, obstacle_boxes};
 
@@ -59,6 +59,12 @@ pub struct AppleParams {
     pub max_points: usize,
     /// Clamp of θ and ϕ, radians (seed 004: π/3).
     pub max_angle_rad: f64,
+    /// How the remapped points count in the grasp centroid (default: by pixel area).
+    pub grasp_weighting: Weighting,
+    /// Refine the Hough sphere by least squares on its inliers (default true).
+    pub refine: bool,
+    /// Inlier band of the refinement, a share of the Hough radius (default 0.25).
+    pub refine_band_frac: f64,
     /// Hough grid constants (its radius range is overwritten by the one above).
     pub hough: HoughParams,
     /// Obstacle octree constants.
@@ -78,6 +84,9 @@ impl Default for AppleParams {
             voxel_m: 0.003,
             max_points: 2000,
             max_angle_rad: std::f64::consts::FRAC_PI_3,
+            grasp_weighting: Weighting::PixelArea,
+            refine: true,
+            refine_band_frac: 0.25,
             hough: HoughParams::default(),
             octree: OctreeParams::default(),
         }
@@ -184,8 +193,12 @@ pub struct FruitSphere {
 /// One fruit's model: its sphere and its grasp.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FruitModel {
-    /// The Hough sphere.
+    /// The Hough transform's winner.
     pub hough: HoughSphere,
+    /// The final sphere (the Hough sphere, refined when [`AppleParams::refine`]).
+    pub sphere: Sphere,
+    /// Whether the refinement moved the Hough sphere.
+    pub refined: bool,
     /// The grasp at its centre.
     pub grasp: Grasp,
 }
@@ -205,7 +218,7 @@ impl FruitModel {
     /// The API's grasp pose: position = the centre, rotation = `T_CF`, direction = the
     /// approach axis, yaw = θ, pitch = ϕ (degrees).
     pub fn grasp_pose(&self) -> CutPose {
-        let mut pose = CutPose::new(&self.hough.sphere.center, &self.grasp.camera_from_fruit, GRASP_METHOD);
+        let mut pose = CutPose::new(&self.sphere.center, &self.grasp.camera_from_fruit, GRASP_METHOD);
         let a = self.grasp.approach;
         pose.direction = [a.x, a.y, a.z];
         pose.yaw_deg = self.grasp.yaw_rad.to_degrees();
@@ -222,8 +235,8 @@ pub fn fruit_with_base(mut fruit: FruitSphere, base_from_camera: &Isometry3<f64>
     fruit
 }
 
-/// The stages of [`model_fruit`] after the raw points: denoise, check, downsample, Hough,
-/// grasp. `raw` are the camera-frame points under the mask.
+/// One fruit's model from `raw`, the camera-frame points of its mask's depth pixels:
+/// denoise, check, downsample, Hough on the downsampled points, grasp on the denoised ones.
 pub fn model_fruit(raw: &[Point3<f64>], params: &AppleParams) -> Result<FruitModel, FruitReason> {
     if raw.is_empty() {
         return Err(FruitReason::NoDepth);
@@ -232,17 +245,57 @@ pub fn model_fruit(raw: &[Point3<f64>], params: &AppleParams) -> Result<FruitMod
     points::check_points(&clean, params)?;
     let sampled = points::voxel_downsample(&clean, params.voxel_m, params.max_points);
     let hough = sphere_hough(&sampled, &params.hough_params())?;
-    let grasp =
-        grasp_orientation(&sampled, &hough.sphere, params.max_angle_rad).ok_or(FruitReason::NoDirection)?;
-    Ok(FruitModel { hough, grasp })
+    let sphere = if params.refine { refine_on_inliers(&sampled, &hough, params) } else { hough.sphere };
+    // The grasp remaps every depth pixel that sees the fitted sphere, weighted by the surface
+    // it covers (see `on_sphere`).
+    let on_sphere = on_sphere(raw, &sphere, params.refine_band_frac * sphere.radius_m);
+    let grasp = grasp_orientation(&on_sphere, &sphere, params.grasp_weighting, params.max_angle_rad)
+        .ok_or(FruitReason::NoDirection)?;
+    Ok(FruitModel { refined: sphere != hough.sphere, sphere, hough, grasp })
+}
+
+/// The depth pixels (as camera-frame points) whose ray meets `sphere` with a depth within
+/// `band_m` of the sphere's near side: the pixels that see the fruit's surface.
+///
+/// The grasp takes these rather than the denoised points: denoising trims the rim (the
+/// points farthest from the centroid), which carries the most surface, and a mask bleeding
+/// onto an occluding leaf adds points near the sphere in 3D but well in front of it along
+/// their rays; either tilts the axis by several degrees under partial occlusion.
+pub fn on_sphere(points: &[Point3<f64>], sphere: &Sphere, band_m: f64) -> Vec<Point3<f64>> {
+    points
+        .iter()
+        .filter(|p| {
+            p.z > 0.0
+                && sphere
+                    .ray_intersections(&(p.coords / p.z))
+                    .is_some_and(|(near, _)| (p.z - near).abs() <= band_m)
+        })
+        .copied()
+        .collect()
+}
+
+/// The Hough sphere refined by the robust least-squares fit ([`fit_sphere_robust`], depth
+/// residuals) of the points within `refine_band_frac · r` of it: the Hough transform finds
+/// the fruit among outliers, the fit removes its cell and bin quantisation and averages the
+/// depth noise. The refinement is kept only when it stays within `2 · coarse_step_m` of the
+/// Hough centre and inside the radius range (else the Hough sphere stands).
+fn refine_on_inliers(points: &[Point3<f64>], hough: &HoughSphere, params: &AppleParams) -> Sphere {
+    let s = hough.sphere;
+    let band = params.refine_band_frac * s.radius_m;
+    let inliers: Vec<Point3<f64>> =
+        points.iter().filter(|p| s.signed_distance_m(p).abs() <= band).copied().collect();
+    let fit_params = SphereFitParams {
+        radius_min_m: params.radius_min_m,
+        radius_max_m: params.radius_max_m,
+        ..SphereFitParams::default()
+    };
+    match fit_sphere_robust(&inliers, &fit_params, None) {
+        Some(f) if (f.sphere.center - s.center).norm() <= 2.0 * params.hough.coarse_step_m => f.sphere,
+        _ => s,
+    }
 }
 
 /// `q` as `[x, y, z, w]`.
 pub fn quaternion_xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
     [q.i, q.j, q.k, q.w]
-}
-
-/// The sphere of a model (for the obstacle clearance).
-pub fn sphere_of(model: &FruitModel) -> Sphere {
-    model.hough.sphere
 }

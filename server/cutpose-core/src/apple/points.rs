@@ -30,7 +30,7 @@ pub fn points_under_mask(
 
 /// Component-wise median: a centre that background pixels caught by the mask cannot drag.
 fn median_point(points: &[Point3<f64>]) -> Point3<f64> {
-    let mut axis = |k: usize| {
+    let axis = |k: usize| {
         let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
         let mid = v.len() / 2;
         *v.select_nth_unstable_by(mid, f64::total_cmp).1
