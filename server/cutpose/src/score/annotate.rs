@@ -236,6 +236,8 @@ mod tests {
             reason: None,
             extra: Default::default(),
             track_id: None,
+            fruit: None,
+            grasp_pose: None,
         }
     }
 
