@@ -40,6 +40,7 @@ pub fn load(dir: &Path, opts: &EngineOptions) -> anyhow::Result<(Arc<OrtEngine>,
         OrtEngine::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
     engine.warm_up().context("warming up the models")?;
     let catalog = catalog(&engine);
+    check_pipelines(&catalog)?;
     Ok((Arc::new(engine), catalog))
 }
 
@@ -57,12 +58,26 @@ pub fn catalog(engine: &OrtEngine) -> Catalog {
         Some((det, p.keypoints.clone()))
     });
     let grape = repo.pipeline("grape").and_then(|p| Some((p.detector.clone()?, p.segmenter.clone()?)));
+    let apple = repo.pipeline("apple").and_then(|p| {
+        Some((p.instance_segmenter.clone().or_else(|| p.detector.clone())?, p.segmenter.clone()))
+    });
     let listing = serde_json::json!({
         "ort": repo.ort(),
         "pipelines": repo.pipelines(),
         "models": repo.models(),
     });
-    Catalog { specs, io, pipelines: PipelineDefaults { tomato, grape }, listing }
+    Catalog { specs, io, pipelines: PipelineDefaults { tomato, grape, apple }, listing }
+}
+
+/// Refuses a repository whose pipelines cannot run: the apple segmenter must have a
+/// `branch` class (the obstacle map is made of it).
+pub fn check_pipelines(catalog: &Catalog) -> anyhow::Result<()> {
+    if let Some((_, Some(seg))) = &catalog.pipelines.apple {
+        let spec = catalog.specs.get(seg).with_context(|| format!("[pipelines.apple]: no model '{seg}'"))?;
+        cutpose_core::pipeline::apple::AppleClasses::from_spec(spec)
+            .map_err(|e| anyhow::anyhow!("[pipelines.apple]: {e}"))?;
+    }
+    Ok(())
 }
 
 /// Resolves when SIGTERM or Ctrl-C arrives.

@@ -8,12 +8,14 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
+use cutpose_core::apple::{AppleParams, Obstacle};
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::engine::Engine;
 use cutpose_core::formats::{ModelRole, ModelSpec, TensorInfo};
 use cutpose_core::grape::GrapeParams;
 use cutpose_core::pipeline::Timings;
+use cutpose_core::pipeline::apple::{AppleClasses, AppleModels, AppleRunParams, run_apple};
 use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato};
 use cutpose_core::pose::rigid_from_rows;
@@ -32,6 +34,8 @@ pub struct PipelineDefaults {
     pub tomato: Option<(String, Option<String>)>,
     /// Grape: detector and semantic segmenter.
     pub grape: Option<(String, String)>,
+    /// Apple: fruit detector (or instance segmenter) and the optional branch segmenter.
+    pub apple: Option<(String, Option<String>)>,
 }
 
 /// A model's graph I/O as loaded (for KServe model metadata and input checks).
@@ -81,7 +85,7 @@ pub struct RequestOptions {
     pub detector: Option<String>,
     /// Use this keypoint model (or `yolov8-pose` detector) instead of the default.
     pub keypoints: Option<String>,
-    /// Use this segmenter (grape) instead of the default.
+    /// Use this segmenter (grape, apple) instead of the default.
     pub segmenter: Option<String>,
     /// Detection confidence threshold, `[0, 1]`.
     pub conf: Option<f32>,
@@ -97,6 +101,8 @@ pub struct RequestOptions {
     pub base_from_camera: Option<[[f64; 4]; 4]>,
     /// Layout of a raw (non-PNG) depth part.
     pub depth_raw: Option<RawDepth>,
+    /// Apple: the fruit radius range `[min, max]`, metres (default `[0.025, 0.06]`).
+    pub radius_range_m: Option<[f64; 2]>,
 }
 
 impl RequestOptions {
@@ -137,6 +143,10 @@ pub struct FrameRequest {
 pub struct CutPoseResponse {
     /// Every target found.
     pub targets: Vec<Target>,
+    /// Apple: obstacle boxes of branches and leaves (metres, camera frame; and base frame
+    /// with `base_from_camera`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obstacles: Option<Vec<Obstacle>>,
     /// Milliseconds per stage.
     pub timings_ms: BTreeMap<String, f64>,
     /// Which model played which role.
@@ -321,7 +331,13 @@ pub fn process_frame(
     })?;
 
     let pipeline = opts.pipeline.as_deref().unwrap_or("tomato");
+    if opts.radius_range_m.is_some() && pipeline != "apple" {
+        return Err(ServiceError::Invalid(
+            "options.radius_range_m applies to the apple pipeline only".into(),
+        ));
+    }
     let mut models = BTreeMap::new();
+    let mut obstacles = None;
     let targets = match pipeline {
         "tomato" => {
             let (default_det, default_kp) = catalog.pipelines.tomato.clone().ok_or_else(|| {
@@ -375,19 +391,66 @@ pub fn process_frame(
             let gm = GrapeModels { detector: det, segmenter: seg };
             run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
         }
+        "apple" => {
+            let out = run_apple_request(engine, catalog, opts, base, &frame, &mut models, &mut timings)?;
+            obstacles = Some(out.obstacles);
+            out.targets
+        }
         other => {
             return Err(ServiceError::Invalid(format!(
-                "options.pipeline must be 'tomato' or 'grape', got '{other}'"
+                "options.pipeline must be 'tomato', 'grape' or 'apple', got '{other}'"
             )));
         }
     };
     timings.add("total", start.elapsed().as_secs_f64() * 1e3);
     Ok(CutPoseResponse {
         targets,
+        obstacles,
         timings_ms: timings.stages.iter().cloned().collect(),
         models,
         pipeline: pipeline.to_string(),
         image_size: [frame.width(), frame.height()],
         stages: timings.stages,
     })
+}
+
+/// The apple pipeline for one request: models by option or default, checked; the radius
+/// range option; then P3.
+fn run_apple_request(
+    engine: &dyn Engine,
+    catalog: &Catalog,
+    opts: &RequestOptions,
+    base: Option<nalgebra::Isometry3<f64>>,
+    frame: &cutpose_core::frame::Frame,
+    models: &mut BTreeMap<String, String>,
+    timings: &mut Timings,
+) -> Result<cutpose_core::pipeline::apple::AppleOutput, ServiceError> {
+    let (default_det, default_seg) =
+        catalog.pipelines.apple.clone().ok_or_else(|| {
+            ServiceError::NotFound("this repository configures no apple pipeline".to_string())
+        })?;
+    let det = spec(catalog, opts.detector.as_deref().unwrap_or(&default_det), "detector")?;
+    if det.role != ModelRole::Detector && det.role != ModelRole::InstanceSegmenter {
+        return Err(ServiceError::Invalid(format!("model '{}' is not a detector", det.name)));
+    }
+    let seg = match opts.segmenter.as_deref().or(default_seg.as_deref()) {
+        Some(name) => Some(spec(catalog, name, "segmenter")?),
+        None => None,
+    };
+    if let Some(s) = seg {
+        if s.role != ModelRole::SemanticSegmenter {
+            return Err(ServiceError::Invalid(format!("model '{}' is not a semantic segmenter", s.name)));
+        }
+        AppleClasses::from_spec(s).map_err(|e| ServiceError::Invalid(e.to_string()))?;
+        models.insert("segmenter".to_string(), s.name.clone());
+    }
+    models.insert("detector".to_string(), det.name.clone());
+    let mut apple = AppleParams::default();
+    if let Some([lo, hi]) = opts.radius_range_m {
+        apple = apple
+            .with_radius_range(lo, hi)
+            .map_err(|e| ServiceError::Invalid(format!("options.radius_range_m: {e}")))?;
+    }
+    let params = AppleRunParams { nms: opts.nms_for(det), apple, base_from_camera: base };
+    Ok(run_apple(frame, &AppleModels { detector: det, segmenter: seg }, &params, engine, timings)?)
 }

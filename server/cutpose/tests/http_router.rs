@@ -25,7 +25,11 @@ fn service() -> Service {
     let catalog = Catalog {
         specs,
         io: HashMap::new(),
-        pipelines: PipelineDefaults { tomato: Some(("det".into(), Some("kp".into()))), grape: None },
+        pipelines: PipelineDefaults {
+            tomato: Some(("det".into(), Some("kp".into()))),
+            grape: None,
+            apple: None,
+        },
         listing: serde_json::json!({"models": []}),
     };
     let metrics = Metrics::new(&ROUTES).expect("metrics");

@@ -2,6 +2,7 @@
 //! [`FrameRequest`] the HTTP adapter builds, so validation (and every error message) is the
 //! service's, whichever transport a frame came by.
 
+use cutpose_core::apple::{FruitSphere, Obstacle};
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::pose::CutPose;
 use cutpose_core::target::{Keypoint, Target};
@@ -47,6 +48,16 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
             Some(RawDepth { dtype, width: to_usize(r.width), height: to_usize(r.height) })
         }
     };
+    let radius_range_m = match o.radius_range_m.as_slice() {
+        [] => None,
+        [lo, hi] => Some([*lo, *hi]),
+        r => {
+            return Err(ServiceError::Invalid(format!(
+                "options.radius_range_m needs 2 values [min, max], got {}",
+                r.len()
+            )));
+        }
+    };
     Ok(RequestOptions {
         pipeline: o.pipeline,
         detector: o.detector,
@@ -59,6 +70,7 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
         depth_fusion: o.depth_fusion,
         base_from_camera,
         depth_raw,
+        radius_range_m,
     })
 }
 
@@ -156,6 +168,27 @@ pub fn target(t: &Target) -> pb::Target {
         extra: (!t.extra.is_empty()).then(|| prost_struct(&t.extra)),
         track_id: t.track_id,
         track: None,
+        fruit: t.fruit.as_ref().map(fruit),
+        grasp_pose: t.grasp_pose.as_ref().map(cut_pose),
+    }
+}
+
+fn fruit(f: &FruitSphere) -> pb::Fruit {
+    pb::Fruit {
+        center: f.center.to_vec(),
+        radius_m: f.radius_m,
+        points: u64::try_from(f.points).unwrap_or(u64::MAX),
+        center_base: f.center_base.map(|v| v.to_vec()).unwrap_or_default(),
+    }
+}
+
+fn obstacle(o: &Obstacle) -> pb::Obstacle {
+    pb::Obstacle {
+        min: o.min.to_vec(),
+        max: o.max.to_vec(),
+        points: u64::try_from(o.points).unwrap_or(u64::MAX),
+        min_base: o.min_base.map(|v| v.to_vec()).unwrap_or_default(),
+        max_base: o.max_base.map(|v| v.to_vec()).unwrap_or_default(),
     }
 }
 
@@ -167,6 +200,7 @@ pub fn response(r: &CutPoseResponse) -> pb::CutPoseResponse {
         models: r.models.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         pipeline: r.pipeline.clone(),
         image_size: r.image_size.to_vec(),
+        obstacles: r.obstacles.iter().flatten().map(obstacle).collect(),
     }
 }
 
@@ -218,6 +252,14 @@ pub fn list_models(c: &Catalog) -> pb::ListModelsResponse {
             detector: detector.clone(),
             keypoints: String::new(),
             segmenter: segmenter.clone(),
+        });
+    }
+    if let Some((detector, segmenter)) = &c.pipelines.apple {
+        pipelines.push(pb::Pipeline {
+            name: "apple".to_string(),
+            detector: detector.clone(),
+            keypoints: String::new(),
+            segmenter: segmenter.clone().unwrap_or_default(),
         });
     }
     pb::ListModelsResponse { models, pipelines, listing_json: c.listing.to_string() }

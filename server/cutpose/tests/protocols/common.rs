@@ -84,7 +84,11 @@ pub fn catalog() -> Catalog {
     Catalog {
         specs,
         io,
-        pipelines: PipelineDefaults { tomato: Some(("det".into(), Some("kp".into()))), grape: None },
+        pipelines: PipelineDefaults {
+            tomato: Some(("det".into(), Some("kp".into()))),
+            grape: None,
+            apple: None,
+        },
         listing: serde_json::json!({"models": ["det", "kp", "double"]}),
     }
 }
