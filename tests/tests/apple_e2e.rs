@@ -148,7 +148,13 @@ fn score_runs_the_apple_pipeline_with_obstacles_and_images() {
     let obstacles = std::fs::read_to_string(out.join("obstacles.csv")).expect("obstacles.csv");
     assert!(obstacles.lines().count() > 1, "{obstacles}");
     let image = image::open(out.join("images/a.jpg")).expect("annotated image").to_rgb8();
-    // The approach arrow (blue) seen end-on: a dot on the apple's centre (320, 264).
-    let p = image.get_pixel(320, 264).0;
-    assert!(p[2] > 150 && p[0] < 100, "no approach mark on the apple: {p:?}");
+    // The approach arrow (blue) seen nearly end-on: a dot or a stub on the apple's centre
+    // (320, 264).
+    let blue = (316..=324).any(|u| {
+        (260..=268).any(|v| {
+            let p = image.get_pixel(u, v).0;
+            p[2] > 150 && p[0] < 100
+        })
+    });
+    assert!(blue, "no approach mark on the apple");
 }

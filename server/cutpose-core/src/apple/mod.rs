@@ -238,6 +238,16 @@ pub fn fruit_with_base(mut fruit: FruitSphere, base_from_camera: &Isometry3<f64>
 /// One fruit's model from `raw`, the camera-frame points of its mask's depth pixels:
 /// denoise, check, downsample, Hough on the downsampled points, grasp on the denoised ones.
 pub fn model_fruit(raw: &[Point3<f64>], params: &AppleParams) -> Result<FruitModel, FruitReason> {
+    model_fruit_split(raw, raw, params)
+}
+
+/// [`model_fruit`] with the sphere fitted to `raw` and the grasp taken from `grasp_raw`
+/// (a superset: the mask before pixels labelled as obstacles were taken out).
+pub fn model_fruit_split(
+    raw: &[Point3<f64>],
+    grasp_raw: &[Point3<f64>],
+    params: &AppleParams,
+) -> Result<FruitModel, FruitReason> {
     if raw.is_empty() {
         return Err(FruitReason::NoDepth);
     }
@@ -248,7 +258,7 @@ pub fn model_fruit(raw: &[Point3<f64>], params: &AppleParams) -> Result<FruitMod
     let sphere = if params.refine { refine_on_inliers(&sampled, &hough, params) } else { hough.sphere };
     // The grasp remaps every depth pixel that sees the fitted sphere, weighted by the surface
     // it covers (see `on_sphere`).
-    let on_sphere = on_sphere(raw, &sphere, params.refine_band_frac * sphere.radius_m);
+    let on_sphere = on_sphere(grasp_raw, &sphere, params.refine_band_frac * sphere.radius_m);
     let grasp = grasp_orientation(&on_sphere, &sphere, params.grasp_weighting, params.max_angle_rad)
         .ok_or(FruitReason::NoDirection)?;
     Ok(FruitModel { refined: sphere != hough.sphere, sphere, hough, grasp })

@@ -8,7 +8,7 @@ use nalgebra::Isometry3;
 use super::{DetectorRun, PipelineError, Timings, detect_batch};
 use crate::apple::points::points_under_mask;
 use crate::apple::{
-    AppleParams, FruitModel, Obstacle, ObstacleLabels, fruit_with_base, model_fruit, obstacle_boxes,
+    AppleParams, FruitModel, Obstacle, ObstacleLabels, fruit_with_base, model_fruit_split, obstacle_boxes,
 };
 use crate::boxes::{BBox, NmsParams};
 use crate::decode::Object;
@@ -123,10 +123,12 @@ pub fn run_apple(
     let (mut targets, mut spheres) = (Vec::with_capacity(objects.len()), Vec::new());
     timings.time("fusion", || {
         for o in &objects {
-            let pixels = fruit_pixels(o, depth, &params.apple, labels.as_deref(), &obstacle_classes, w);
             let apple = &params.apple;
-            let raw = points_under_mask(depth, camera, pixels, apple.min_depth_m, apple.max_depth_m);
-            let model = model_fruit(&raw, apple);
+            let (fit, all) = fruit_pixels(o, depth, apple, labels.as_deref(), &obstacle_classes, w);
+            let points = |px: Vec<(usize, usize)>| {
+                points_under_mask(depth, camera, px, apple.min_depth_m, apple.max_depth_m)
+            };
+            let model = model_fruit_split(&points(fit), &points(all), apple);
             if let Ok(m) = &model {
                 spheres.push(m.sphere);
             }
@@ -186,7 +188,10 @@ fn target_of(o: &Object, det: &ModelSpec, model: Result<FruitModel, String>) -> 
 }
 
 /// The fruit's pixels: its instance mask, or (plain detector) its box minus the background
-/// depth layer; pixels the segmenter calls branch or leaf are left out either way.
+/// depth layer; returned twice, for the sphere fit without the pixels the segmenter calls
+/// branch or leaf, and whole for the grasp. The grasp keeps only the pixels that see the
+/// fitted sphere anyway (`apple::on_sphere`), and a coarse segmenter's labels straddle the
+/// fruit's rim: left out, they would take rim pixels from one side and tilt the approach.
 fn fruit_pixels(
     o: &Object,
     depth: &DepthImage,
@@ -194,16 +199,15 @@ fn fruit_pixels(
     labels: Option<&[u8]>,
     obstacle_classes: &[u8],
     width: usize,
-) -> Vec<(usize, usize)> {
+) -> (Vec<(usize, usize)>, Vec<(usize, usize)>) {
+    let all: Vec<(usize, usize)> = match &o.mask {
+        Some(mask) => mask.pixels().collect(),
+        None => box_minus_background(&o.detection.bbox, depth, params),
+    };
     let not_obstacle = |&(u, v): &(usize, usize)| {
         labels.and_then(|l| l.get(v * width + u)).is_none_or(|c| !obstacle_classes.contains(c))
     };
-    match &o.mask {
-        Some(mask) => mask.pixels().filter(not_obstacle).collect(),
-        None => {
-            box_minus_background(&o.detection.bbox, depth, params).into_iter().filter(not_obstacle).collect()
-        }
-    }
+    (all.iter().copied().filter(not_obstacle).collect(), all)
 }
 
 /// The pixels of `bbox` whose depth lies within `radius_max_m` of the fruit's depth, taken
