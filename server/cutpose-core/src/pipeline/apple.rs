@@ -187,6 +187,9 @@ fn target_of(o: &Object, det: &ModelSpec, model: Result<FruitModel, String>) -> 
     t
 }
 
+/// Image pixels `(u, v)`.
+type Pixels = Vec<(usize, usize)>;
+
 /// The fruit's pixels: its instance mask, or (plain detector) its box minus the background
 /// depth layer; returned twice, for the sphere fit without the pixels the segmenter calls
 /// branch or leaf, and whole for the grasp. The grasp keeps only the pixels that see the
@@ -199,8 +202,8 @@ fn fruit_pixels(
     labels: Option<&[u8]>,
     obstacle_classes: &[u8],
     width: usize,
-) -> (Vec<(usize, usize)>, Vec<(usize, usize)>) {
-    let all: Vec<(usize, usize)> = match &o.mask {
+) -> (Pixels, Pixels) {
+    let all: Pixels = match &o.mask {
         Some(mask) => mask.pixels().collect(),
         None => box_minus_background(&o.detection.bbox, depth, params),
     };
