@@ -1,7 +1,9 @@
 //! Pipeline P3's fruit model and obstacle map on rendered apple scenes
 //! (`tests/common/apple_scene.rs`): timing, and with `--accuracy` the accuracy table.
 //!
-//! `cargo run --release -p cutpose-core --example apple_bench` times, on one core:
+//! `cargo run --release -p cutpose-core --example apple_bench` times, on one core (CPU
+//! time from `/proc/self/stat` where available, so a loaded machine's time slicing does not
+//! count):
 //! - the sphere Hough transform and the grasp on 2,000 points (a fruit at 0.3–0.4 m,
 //!   downsampled), and the whole fruit model from the raw mask points;
 //! - the obstacle octree of a 640×480 frame, once with the scene's branch and leaf pixels,
@@ -139,12 +141,27 @@ fn accuracy(scenes: u64, dilate: usize) {
     }
 }
 
+/// This process's CPU time (user + system), milliseconds, from `/proc/self/stat` (clock
+/// ticks of 10 ms: callers time hundreds of milliseconds at once); `None` off Linux.
+fn cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks * 10.0)
+}
+
+/// Milliseconds per call of `f`: CPU time where the OS reports it (a shared, loaded machine
+/// slices wall time between processes; CPU time is what one core spends), else wall time.
 fn time_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> f64 {
-    let start = Instant::now();
+    let (start, cpu0) = (Instant::now(), cpu_ms());
     for _ in 0..reps {
         std::hint::black_box(f());
     }
-    start.elapsed().as_secs_f64() * 1e3 / reps as f64
+    match (cpu0, cpu_ms()) {
+        (Some(a), Some(b)) => (b - a) / reps as f64,
+        _ => start.elapsed().as_secs_f64() * 1e3 / reps as f64,
+    }
 }
 
 fn bench() {
@@ -161,12 +178,12 @@ fn bench() {
         // 2,000 points: the voxel grid, then the stride cap.
         let pts = voxel_downsample(&clean, 0.002, 2000);
         let hp = params.hough_params();
-        hough += time_ms(20, || sphere_hough(&pts, &hp));
+        hough += time_ms(40, || sphere_hough(&pts, &hp));
         let sphere = sphere_hough(&pts, &hp).expect("sphere").sphere;
         let on = on_sphere(&raw, &sphere, 0.01);
         grasp +=
             time_ms(20, || grasp_orientation(&on, &sphere, params.grasp_weighting, params.max_angle_rad));
-        model += time_ms(10, || model_fruit(&raw, &params));
+        model += time_ms(20, || model_fruit(&raw, &params));
         n_pts += pts.len();
         n_raw += raw.len();
     }
@@ -187,7 +204,7 @@ fn bench() {
     let l = ObstacleLabels { labels: &sc.labels, classes: &[BRANCH, LEAF] };
     let op = OctreeParams::default();
     let n_obs = sc.labels.iter().filter(|c| **c == BRANCH || **c == LEAF).count();
-    let t = time_ms(50, || obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op));
+    let t = time_ms(100, || obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op));
     let boxes = obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op).len();
     println!("octree, 640×480 frame, {n_obs} branch/leaf pixels: {t:.3} ms ({boxes} boxes)");
     let all = vec![BRANCH; sc.labels.len()];
