@@ -21,7 +21,8 @@
 //! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
 //! - [`track`] — targets tracked across the frames of a stream, with filtered cut points.
 //! - [`eval`] — metrics against ground truth, computed as pycocotools and the papers do.
-//! - [`testing`] — fake engine and fake models for tests.
+//! - `testing` — fake engine and fake models for tests (`cfg(test)` or the `testing`
+//!   feature; not part of the library's API).
 
 pub mod boxes;
 pub mod camera;
@@ -39,5 +40,6 @@ pub mod preprocess;
 pub mod pyliteral;
 pub mod target;
 pub mod temporal;
+#[cfg(any(test, feature = "testing"))]
 pub mod testing;
 pub mod track;

@@ -415,12 +415,10 @@ mod tests {
             outs.push(e[0].point.map(|p| p[0]));
         }
         // A grape-only frame never displaces a segmented point seen in the window; with two
-        // segmented points the lower median is taken.
+        // segmented points the per-axis median is the mean of the middle two.
         assert_eq!(outs[1], Some(0.010));
         assert_eq!(outs[3], outs[2]);
-        assert!(outs[3].is_some_and(|x| (x - 0.010).abs() < 1e-12
-            || (x - 0.012).abs() < 1e-12
-            || (x - 0.011).abs() < 1e-12));
+        assert!(outs[3].is_some_and(|x| (x - 0.011).abs() < 1e-12), "{outs:?}");
     }
 
     #[test]

@@ -175,9 +175,14 @@ fn cuda_unavailable_falls_back_to_cpu_and_says_so() {
     write_manifest(tmp.path(), &one_model("det", "detector", "yolov8", &file, ""));
     let repo = Repository::open(tmp.path(), &opts).expect("opens");
     let info = repo.model("det").expect("loaded");
-    // This machine has no GPU and the pip build has no CUDA EP; on a CUDA machine it is "cuda".
-    if info.provider == Provider::Cpu {
-        assert!(info.provider_note.as_deref().is_some_and(|n| n.contains("CPU")), "{info:?}");
+    // The `onnxruntime` wheel the suite runs on has no CUDA provider, so the one right answer
+    // there is CPU with a note saying why; under an ONNX Runtime with CUDA and a GPU it is
+    // CUDA with no note.
+    match info.provider {
+        Provider::Cpu => {
+            assert!(info.provider_note.as_deref().is_some_and(|n| n.contains("CPU")), "{info:?}")
+        }
+        Provider::Cuda => assert_eq!(info.provider_note, None, "{info:?}"),
     }
 }
 

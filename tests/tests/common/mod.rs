@@ -3,14 +3,13 @@
 
 #![allow(dead_code)]
 
-use std::io::Cursor;
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use image::{DynamicImage, ImageFormat};
+use image::DynamicImage;
 
 /// The repository root.
 pub fn root() -> PathBuf {
@@ -92,27 +91,12 @@ impl Drop for Server {
 
 /// PNG bytes of an image.
 pub fn png(img: DynamicImage) -> Vec<u8> {
-    let mut out = Vec::new();
-    img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png).expect("encodes");
-    out
+    cutpose_testkit::png(&img)
 }
 
 /// A multipart body and its content type.
 pub fn multipart(parts: &[(&str, &[u8])]) -> (String, Vec<u8>) {
-    let boundary = "cutposeE2eBoundary7";
-    let mut body = Vec::new();
-    for (name, bytes) in parts {
-        body.extend_from_slice(
-            format!(
-                "--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\n\r\n"
-            )
-            .as_bytes(),
-        );
-        body.extend_from_slice(bytes);
-        body.extend_from_slice(b"\r\n");
-    }
-    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
-    (format!("multipart/form-data; boundary={boundary}"), body)
+    cutpose_testkit::multipart_body(parts)
 }
 
 /// POSTs a frame to `/v1/cut-poses`; returns status and JSON body.

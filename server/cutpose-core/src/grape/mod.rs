@@ -24,8 +24,8 @@
 //! - [`fallback`] — grape-only, outlier removal, Euclidean clustering, near branch.
 //! - [`orientation`] — principal axis of the stem points.
 //! - [`temporal`] — multi-frame selection and the low-pass filter.
-//! - [`synthetic`] — the planted colour segmenter as a fake engine and synthetic scenes
-//!   (tests, benchmark).
+//! - `synthetic` — the planted colour segmenter as a fake engine and synthetic scenes
+//!   (tests and the benchmark: `cfg(test)` or the `testing` feature).
 
 pub mod depth_stats;
 pub mod fallback;
@@ -33,6 +33,7 @@ pub mod orientation;
 pub mod regions;
 pub mod roi;
 pub mod segment;
+#[cfg(any(test, feature = "testing"))]
 pub mod synthetic;
 pub mod temporal;
 

@@ -423,7 +423,8 @@ mod tests {
         assert!(got.yaw_deg > 0.0, "abscission left of the calyx: the pedicel leans left (yaw > 0)");
         assert!(got.pitch_deg > 0.0, "upper end nearer the camera: pitch > 0");
         assert_eq!(engine.calls(), vec![("det".to_string(), 1), ("kp".to_string(), 1)]);
-        assert!(t.total_of("infer:det") >= 0.0 && t.stages.iter().any(|(n, _)| n == "fusion"));
+        let stages: Vec<&str> = t.stages.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(stages, ["preprocess", "infer:det", "postprocess", "infer:kp", "fusion"]);
     }
 
     #[test]

@@ -1,9 +1,8 @@
-//! Shared helpers: a service over a fake engine (the tomato models of `http_router.rs` and
+//! Shared helpers: a service over a fake engine (the tomato models and
 //! a small `double` model with all three datatypes), frames, HTTP calls, a gRPC server on
 //! a loopback port.
 
 use std::collections::HashMap;
-use std::io::Cursor;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
@@ -16,7 +15,7 @@ use cutpose_core::engine::{EngineError, NamedTensors, Tensor, output};
 use cutpose_core::formats::{ElementType, ModelFormat, ModelRole, ModelSpec, TensorInfo};
 use cutpose_core::pipeline::{ModelChoice, PipelineKind};
 use cutpose_core::testing::{FakeEngine, planted_detector, planted_simcc, spec};
-use image::{DynamicImage, ImageFormat};
+use image::DynamicImage;
 use ndarray::Array1;
 use tokio::sync::oneshot;
 use tower::ServiceExt;
@@ -115,20 +114,14 @@ pub fn service() -> Service {
     s
 }
 
-fn png(img: DynamicImage) -> Vec<u8> {
-    let mut out = Vec::new();
-    img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png).expect("encodes");
-    out
+/// A black RGB PNG.
+pub fn rgb_png(w: u32, h: u32) -> Vec<u8> {
+    cutpose_testkit::png(&DynamicImage::ImageRgb8(image::RgbImage::new(w, h)))
 }
 
-/// A black 640×480 RGB PNG.
-pub fn rgb_png() -> Vec<u8> {
-    png(DynamicImage::ImageRgb8(image::RgbImage::new(640, 480)))
-}
-
-/// A flat 640×480 16-bit depth PNG at `mm` millimetres.
-pub fn depth_png(mm: u16) -> Vec<u8> {
-    png(DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(640, 480, image::Luma([mm]))))
+/// A flat 16-bit depth PNG at `mm` millimetres.
+pub fn depth_png(w: u32, h: u32, mm: u16) -> Vec<u8> {
+    cutpose_testkit::png(&DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(w, h, image::Luma([mm]))))
 }
 
 /// The camera of every frame, as the HTTP JSON part.
@@ -136,21 +129,9 @@ pub const CAMERA: &[u8] = br#"{"fx": 600, "fy": 600, "cx": 320, "cy": 240, "dept
 
 /// `POST /v1/cut-poses` with the given parts.
 pub fn multipart(parts: &[(&str, &[u8])]) -> Request<Body> {
-    let boundary = "XcutposeBoundaryX";
-    let mut body = Vec::new();
-    for (name, bytes) in parts {
-        body.extend_from_slice(
-            format!(
-                "--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\nContent-Type: application/octet-stream\r\n\r\n"
-            )
-            .as_bytes(),
-        );
-        body.extend_from_slice(bytes);
-        body.extend_from_slice(b"\r\n");
-    }
-    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+    let (content_type, body) = cutpose_testkit::multipart_body(parts);
     Request::post("/v1/cut-poses")
-        .header("content-type", format!("multipart/form-data; boundary={boundary}"))
+        .header("content-type", content_type)
         .body(Body::from(body))
         .expect("request")
 }

@@ -29,8 +29,8 @@ fn camera() -> pb::CameraIntrinsics {
 /// the transport and the tracker to the micrometre, and a wall has no fruit for the fit.
 fn frame(depth_mm: u16) -> pb::FrameRequest {
     pb::FrameRequest {
-        rgb: rgb_png(),
-        depth: depth_png(depth_mm),
+        rgb: rgb_png(640, 480),
+        depth: depth_png(640, 480, depth_mm),
         camera: Some(camera()),
         options: Some(pb::FrameOptions { depth_fusion: Some("sample".to_string()), ..Default::default() }),
         timestamp_s: None,
@@ -116,7 +116,7 @@ fn assert_same(a: &Value, b: &Value, path: &str) {
 async fn detect_cut_poses_equals_the_http_answer() {
     let service = service();
     let app = router(service.clone(), &HttpConfig::default());
-    let (rgb, depth) = (rgb_png(), depth_png(500));
+    let (rgb, depth) = (rgb_png(640, 480), depth_png(640, 480, 500));
     let options = br#"{"base_from_camera": [[1,0,0,0.5],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#;
     let http =
         send(&app, multipart(&[("rgb", &rgb), ("depth", &depth), ("camera", CAMERA), ("options", options)]))

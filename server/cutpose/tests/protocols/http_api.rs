@@ -1,85 +1,23 @@
 //! Router tests (`oneshot`, no sockets, a fake engine): every error case answers with its
 //! status and a JSON body, and a good request succeeds right after each of them.
 
-use std::collections::HashMap;
-use std::io::Cursor;
-use std::sync::Arc;
-
 use axum::body::Body;
-use axum::http::{Request, StatusCode};
+use axum::http::{HeaderMap, Request, StatusCode};
 use cutpose::http::{HttpConfig, route_names, router};
 use cutpose::metrics::Metrics;
-use cutpose::service::{Catalog, Service, ServiceConfig};
-use cutpose_core::formats::{ModelFormat, ModelRole, ModelSpec};
-use cutpose_core::pipeline::{ModelChoice, PipelineKind};
-use cutpose_core::testing::{FakeEngine, planted_detector, planted_simcc, spec};
-use image::{DynamicImage, ImageFormat};
+use cutpose::service::{Service, ServiceConfig};
+use image::DynamicImage;
 use tower::ServiceExt;
 
-fn service() -> Service {
-    let engine = FakeEngine::new().with_model("det", planted_detector).with_model("kp", planted_simcc);
-    let specs: HashMap<String, ModelSpec> = [
-        ("det".to_string(), spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320)),
-        ("kp".to_string(), spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192)),
-    ]
-    .into();
-    let catalog = Catalog {
-        specs,
-        io: HashMap::new(),
-        pipelines: [(
-            PipelineKind::Tomato,
-            ModelChoice { detector: Some("det".into()), keypoints: Some("kp".into()), segmenter: None },
-        )]
-        .into(),
-        listing: serde_json::json!({"models": []}),
-    };
-    let metrics = Metrics::new(&route_names()).expect("metrics");
-    let s = Service::new(metrics, ServiceConfig::default());
-    s.install(Arc::new(engine), catalog);
-    s
-}
+use super::common::{CAMERA, depth_png, multipart, rgb_png, service};
 
 fn png(img: DynamicImage) -> Vec<u8> {
-    let mut out = Vec::new();
-    img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png).expect("encodes");
-    out
+    cutpose_testkit::png(&img)
 }
 
-fn rgb_png(w: u32, h: u32) -> Vec<u8> {
-    png(DynamicImage::ImageRgb8(image::RgbImage::new(w, h)))
-}
-
-fn depth_png(w: u32, h: u32, mm: u16) -> Vec<u8> {
-    png(DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(w, h, image::Luma([mm]))))
-}
-
-const CAMERA: &[u8] = br#"{"fx": 600, "fy": 600, "cx": 320, "cy": 240, "depth_scale": 0.001}"#;
-
-fn multipart(parts: &[(&str, &[u8])]) -> Request<Body> {
-    let boundary = "XcutposeBoundaryX";
-    let mut body = Vec::new();
-    for (name, bytes) in parts {
-        body.extend_from_slice(format!("--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\nContent-Type: application/octet-stream\r\n\r\n").as_bytes());
-        body.extend_from_slice(bytes);
-        body.extend_from_slice(b"\r\n");
-    }
-    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
-    Request::post("/v1/cut-poses")
-        .header("content-type", format!("multipart/form-data; boundary={boundary}"))
-        .body(Body::from(body))
-        .expect("request")
-}
-
-async fn send(
-    app: &axum::Router,
-    req: Request<Body>,
-) -> (StatusCode, serde_json::Value, axum::http::HeaderMap) {
-    let resp = app.clone().oneshot(req).await.expect("infallible");
-    let status = resp.status();
-    let headers = resp.headers().clone();
-    let bytes = axum::body::to_bytes(resp.into_body(), 1 << 24).await.expect("body");
-    let json = serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null);
-    (status, json, headers)
+async fn send(app: &axum::Router, req: Request<Body>) -> (StatusCode, serde_json::Value, HeaderMap) {
+    let a = super::common::send(app, req).await;
+    (a.status, a.json, a.headers)
 }
 
 async fn good(app: &axum::Router) -> serde_json::Value {
