@@ -80,6 +80,26 @@ pub struct ServeArgs {
     /// Largest request body, MiB.
     #[arg(long, env = "CUTPOSE_MAX_BODY_MIB", default_value_t = 32)]
     pub max_body_mib: usize,
+    /// Largest colour or depth image, pixels: larger ones are refused (413) from their
+    /// header, before decoding. The default, 4096×2048, keeps 8 decoded frames under ~1 GiB.
+    #[arg(long, env = "CUTPOSE_MAX_IMAGE_PIXELS", default_value_t = crate::budget::DEFAULT_MAX_IMAGE_PIXELS)]
+    pub max_image_pixels: u64,
+    /// Longest pause while a request body arrives, seconds: then the request is dropped (408).
+    #[arg(long, env = "CUTPOSE_BODY_IDLE_TIMEOUT_S", default_value_t = 10.0)]
+    pub body_idle_timeout_s: f64,
+    /// Time a connection has to send a request's headers, seconds, counted from when it
+    /// opens or its previous response went out (so also the keep-alive idle timeout); on
+    /// the gRPC port, the time to its first byte.
+    #[arg(long, env = "CUTPOSE_HEADER_READ_TIMEOUT_S", default_value_t = 10.0)]
+    pub header_read_timeout_s: f64,
+    /// Open connections, HTTP and gRPC together (lowered to the file-descriptor limit less
+    /// 64). At the cap a new connection closes the HTTP connection idle the longest.
+    #[arg(long, env = "CUTPOSE_MAX_CONNECTIONS", default_value_t = 1024)]
+    pub max_connections: usize,
+    /// On SIGTERM or Ctrl-C, how long requests in flight may take to finish, seconds; what
+    /// is left then is closed and the server exits 0. A second signal exits at once.
+    #[arg(long, env = "CUTPOSE_SHUTDOWN_GRACE_S", default_value_t = 10.0)]
+    pub shutdown_grace_s: f64,
     /// Engine settings.
     #[command(flatten)]
     pub engine: EngineArgs,

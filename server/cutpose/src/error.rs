@@ -23,6 +23,9 @@ pub enum ServiceError {
     /// No such model or pipeline.
     #[error("{0}")]
     NotFound(String),
+    /// The client stopped sending its request body for too long.
+    #[error("{0}")]
+    RequestTimeout(String),
     /// Too many requests in flight: retry later.
     #[error("{0}")]
     Overloaded(String),
@@ -43,6 +46,7 @@ impl ServiceError {
             ServiceError::UnsupportedMedia(_) => "unsupported_media_type",
             ServiceError::Invalid(_) => "invalid_input",
             ServiceError::NotFound(_) => "not_found",
+            ServiceError::RequestTimeout(_) => "request_timeout",
             ServiceError::Overloaded(_) => "overloaded",
             ServiceError::Unavailable(_) => "unavailable",
             ServiceError::Internal(_) => "internal",

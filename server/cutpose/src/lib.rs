@@ -4,6 +4,9 @@
 //! # Layout
 //! - [`cli`] — the clap command line, converted to plain configs.
 //! - [`service`] — the transport-neutral service value (frame in, cut poses out).
+//! - [`admission`] — a request's place in flight, taken before its body is read.
+//! - [`budget`] — the pixel budget, checked from image headers before decoding.
+//! - [`conn`] — connections of both listeners: cap, eviction, accept back-off.
 //! - [`error`] — its one error kind; mapped to HTTP in [`http`] and to gRPC in [`grpc`].
 //! - [`input`] — frames from bytes: images, depth, intrinsics.
 //! - [`http`] — the axum transport (with KServe v2 under `/v2`).
@@ -14,7 +17,10 @@
 //! - [`models_cmd`] — `models list` / `models check`.
 //! - [`score`] — batch scoring of image folders.
 
+pub mod admission;
+pub mod budget;
 pub mod cli;
+pub mod conn;
 pub mod error;
 pub mod grpc;
 pub mod http;

@@ -25,9 +25,19 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     let plain = EngineOptions { ort_lib: cli.ort_lib.clone(), ..EngineOptions::default() };
     match cli.command {
         Command::Serve(args) => {
-            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-            runtime.block_on(serve::run(args, cli.ort_lib))?;
-            Ok(ExitCode::SUCCESS)
+            // Blocking threads only run admitted requests (and the loader), so a few more
+            // than the in-flight limit suffice; fewer threads, fewer malloc arenas.
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .max_blocking_threads(args.max_in_flight.max(1) + 2)
+                .build()?;
+            let stopped = runtime.block_on(serve::run(args, cli.ort_lib))?;
+            // Work that outlived the drain (a frame still decoding) is not waited for.
+            runtime.shutdown_timeout(std::time::Duration::from_millis(500));
+            Ok(match stopped {
+                serve::Stopped::Drained => ExitCode::SUCCESS,
+                serve::Stopped::Forced => ExitCode::from(130),
+            })
         }
         Command::Score(args) => cutpose::score::run(args, cli.ort_lib),
         Command::Models { command: ModelsCommand::List { repo, json } } => {

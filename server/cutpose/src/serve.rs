@@ -1,7 +1,7 @@
 //! `cutpose serve`: bind the listeners, load and warm the repository in the background
 //! (liveness answers at once, readiness once every model is warm), serve HTTP and gRPC
 //! from one [`Service`], and shut both down on one signal, letting requests in flight
-//! finish.
+//! finish (for at most `--shutdown-grace-s`; a second signal exits at once).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -15,6 +15,8 @@ use tokio::net::TcpListener;
 use tokio::sync::watch;
 
 use crate::cli::{EngineArgs, ServeArgs};
+use crate::conn::{self, Acceptor, Connections};
+use crate::grpc::GrpcListen;
 use crate::http::{self, HttpConfig};
 use crate::metrics::Metrics;
 use crate::service::{Catalog, ModelIo, PipelineDefaults, Service, ServiceConfig};
@@ -87,34 +89,86 @@ async fn signal() {
     }
 }
 
-/// Runs `cutpose serve` until a signal; returns once both servers have drained.
-pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<()> {
+/// How `serve` ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stopped {
+    /// Every request finished, or the drain deadline passed and the rest was closed.
+    Drained,
+    /// A second signal came during the drain: exit at once.
+    Forced,
+}
+
+/// A seconds flag as a duration (finite, ≥ 1 ms).
+fn seconds(flag: &str, value: f64) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(value.max(0.001)).map_err(|_| anyhow::anyhow!("--{flag}: {value} is not a duration"))
+}
+
+/// The service, HTTP and connection settings from the command line.
+struct Limits {
+    service: ServiceConfig,
+    http: HttpConfig,
+    header_read_timeout: Duration,
+    shutdown_grace: Duration,
+}
+
+impl Limits {
+    fn from_args(args: &ServeArgs) -> anyhow::Result<Self> {
+        Ok(Self {
+            service: ServiceConfig {
+                max_in_flight: args.max_in_flight.max(1),
+                request_timeout: seconds("request-timeout-s", args.request_timeout_s)?,
+                max_image_pixels: args.max_image_pixels,
+            },
+            http: HttpConfig {
+                max_body_bytes: args.max_body_mib.saturating_mul(1024 * 1024),
+                body_idle_timeout: seconds("body-idle-timeout-s", args.body_idle_timeout_s)?,
+            },
+            header_read_timeout: seconds("header-read-timeout-s", args.header_read_timeout_s)?,
+            shutdown_grace: seconds("shutdown-grace-s", args.shutdown_grace_s)?,
+        })
+    }
+}
+
+/// Runs `cutpose serve` until a signal; returns once both servers have drained, the
+/// drain deadline has passed, or a second signal came.
+pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<Stopped> {
     let opts = engine_options(&args.engine, ort_lib)?;
+    let limits = Limits::from_args(&args)?;
     let http_listener =
         TcpListener::bind(args.http).await.with_context(|| format!("binding HTTP on {}", args.http))?;
     let grpc_listener =
         TcpListener::bind(args.grpc).await.with_context(|| format!("binding gRPC on {}", args.grpc))?;
-    tracing::info!(http = %http_listener.local_addr()?, grpc = %grpc_listener.local_addr()?, "listening");
+    let connections = Connections::new(conn::effective_cap(args.max_connections));
+    tracing::info!(
+        http = %http_listener.local_addr()?,
+        grpc = %grpc_listener.local_addr()?,
+        max_connections = connections.cap(),
+        "listening"
+    );
 
     let metrics = Metrics::new(&http::ROUTES).context("registering metrics")?;
     metrics.register_grpc(&[crate::grpc::cutpose_v1::DETECT_METHOD]);
-    let config = ServiceConfig {
-        max_in_flight: args.max_in_flight.max(1),
-        request_timeout: Duration::from_secs_f64(args.request_timeout_s.max(0.001)),
-    };
-    let service = Service::new(metrics, config);
+    let service = Service::new(metrics, limits.service.clone());
     let (stop_tx, stop_rx) = watch::channel(false);
     let stopped = |mut rx: watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
     };
 
-    let router =
-        http::router(service.clone(), &HttpConfig { max_body_bytes: args.max_body_mib * 1024 * 1024 });
-    let http_task = tokio::spawn(
-        axum::serve(http_listener, router).with_graceful_shutdown(stopped(stop_rx.clone())).into_future(),
-    );
+    let router = http::router(service.clone(), &limits.http);
+    let http_task = tokio::spawn(http::listener::serve(
+        Acceptor::new(http_listener, "http"),
+        connections.clone(),
+        router,
+        limits.header_read_timeout,
+        stopped(stop_rx.clone()),
+    ));
+    let listen = GrpcListen {
+        connections: connections.clone(),
+        handshake_timeout: limits.header_read_timeout,
+        ..GrpcListen::default()
+    };
     let grpc_task =
-        tokio::spawn(crate::grpc::serve(grpc_listener, service.clone(), stopped(stop_rx.clone())));
+        tokio::spawn(crate::grpc::serve_with(grpc_listener, service.clone(), listen, stopped(stop_rx.clone())));
 
     // Load in the background so liveness answers while the models warm up.
     let dir = args.models.clone();
@@ -143,18 +197,50 @@ pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<()
     if engine.is_some() {
         signal().await;
     }
-    tracing::info!("shutting down: finishing requests in flight");
+    tracing::info!(grace_s = limits.shutdown_grace.as_secs_f64(), "shutting down: finishing requests in flight");
     let _ = stop_tx.send(true);
-    http_task.await.context("HTTP task")?.context("HTTP server")?;
-    grpc_task.await.context("gRPC task")?.context("gRPC server")?;
+    let stopped = drain(http_task, grpc_task, &connections, limits.shutdown_grace).await?;
     if let Some(t) = stats_task {
         t.abort();
     }
-    if let Some(e) = engine {
-        e.shutdown();
+    match (stopped, engine) {
+        (Stopped::Drained, Some(e)) => e.shutdown(),
+        // Leave the engine's workers to the process exit.
+        (Stopped::Forced, Some(e)) => std::mem::forget(e),
+        (_, None) => {}
     }
     tracing::info!("stopped");
-    Ok(())
+    Ok(stopped)
+}
+
+/// Waits for both servers to finish their connections, at most `grace`; then closes what
+/// is left. A second signal ends the wait at once.
+async fn drain(
+    http_task: tokio::task::JoinHandle<()>,
+    grpc_task: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    connections: &Connections,
+    grace: Duration,
+) -> anyhow::Result<Stopped> {
+    let servers = async {
+        http_task.await.context("HTTP task")?;
+        grpc_task.await.context("gRPC task")?.context("gRPC server")
+    };
+    let mut servers = std::pin::pin!(servers);
+    tokio::select! {
+        done = &mut servers => return done.map(|()| Stopped::Drained),
+        () = tokio::time::sleep(grace) => {}
+        () = signal() => {
+            tracing::warn!("second signal: exiting now");
+            return Ok(Stopped::Forced);
+        }
+    }
+    tracing::warn!(open = connections.len(), "drain deadline passed: closing the connections left");
+    connections.close_all();
+    tokio::select! {
+        done = &mut servers => done.map(|()| Stopped::Drained),
+        () = tokio::time::sleep(Duration::from_secs(1)) => Ok(Stopped::Drained),
+        () = signal() => Ok(Stopped::Forced),
+    }
 }
 
 /// Mirrors the engine's counters into the Prometheus gauges once a second.

@@ -21,6 +21,7 @@ use cutpose_core::target::Target;
 use serde::{Deserialize, Serialize};
 use tokio::sync::Semaphore;
 
+use crate::admission::{self, Admission};
 use crate::error::ServiceError;
 use crate::input::{self, RawDepth};
 use crate::metrics::Metrics;
@@ -63,11 +64,17 @@ pub struct ServiceConfig {
     pub max_in_flight: usize,
     /// Deadline of one request.
     pub request_timeout: Duration,
+    /// Largest colour or depth image, pixels (413 above it, before decoding).
+    pub max_image_pixels: u64,
 }
 
 impl Default for ServiceConfig {
     fn default() -> Self {
-        Self { max_in_flight: 8, request_timeout: Duration::from_secs(30) }
+        Self {
+            max_in_flight: 8,
+            request_timeout: Duration::from_secs(30),
+            max_image_pixels: crate::budget::DEFAULT_MAX_IMAGE_PIXELS,
+        }
     }
 }
 
@@ -207,27 +214,45 @@ impl Service {
         self.loaded.get().map(|l| &l.engine).ok_or_else(not_ready)
     }
 
-    /// Runs `f` on the blocking pool under a permit and the request deadline.
+    /// Takes a place among the requests in flight (`Overloaded` when there is none, and
+    /// `Unavailable` before the models are loaded). Transports call it before reading a
+    /// body and run the handler in [`admission::scope`].
+    pub fn admit(&self) -> Result<Admission, ServiceError> {
+        if !self.is_ready() {
+            return Err(not_ready());
+        }
+        let permit = self.permits.clone().try_acquire_owned().map_err(|_| {
+            ServiceError::Overloaded(format!("{} requests already in flight", self.config.max_in_flight))
+        })?;
+        Ok(Admission::new(permit, self.metrics.in_flight.clone()))
+    }
+
+    /// Runs `f` on the blocking pool in the request's place (the transport's, or a new one)
+    /// and under the request deadline. Past the deadline the caller gets `Unavailable`, but
+    /// the place is kept until `f` really ends: blocking work cannot be interrupted, and
+    /// freeing its place would let memory grow past `max_in_flight` requests.
     pub async fn run_blocking<T: Send + 'static>(
         &self,
         f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
     ) -> Result<T, ServiceError> {
-        if !self.is_ready() {
-            return Err(not_ready());
-        }
-        let _permit = self.permits.clone().try_acquire_owned().map_err(|_| {
-            ServiceError::Overloaded(format!("{} requests already in flight", self.config.max_in_flight))
-        })?;
-        self.metrics.in_flight.inc();
-        let _gauge = GaugeGuard(&self.metrics);
-        let task = tokio::task::spawn_blocking(f);
-        match tokio::time::timeout(self.config.request_timeout, task).await {
+        let admission = match admission::take_scoped() {
+            Some(a) => a,
+            None => self.admit()?,
+        };
+        let mut task = tokio::task::spawn_blocking(f);
+        match tokio::time::timeout(self.config.request_timeout, &mut task).await {
             Ok(Ok(result)) => result,
             Ok(Err(join)) => Err(ServiceError::Internal(format!("pipeline task failed: {join}"))),
-            Err(_) => Err(ServiceError::Unavailable(format!(
-                "deadline of {:?} passed",
-                self.config.request_timeout
-            ))),
+            Err(_) => {
+                tokio::spawn(async move {
+                    let _ = task.await;
+                    drop(admission);
+                });
+                Err(ServiceError::Unavailable(format!(
+                    "deadline of {:?} passed",
+                    self.config.request_timeout
+                )))
+            }
         }
     }
 
@@ -235,6 +260,7 @@ impl Service {
     pub async fn cut_poses(&self, request: FrameRequest) -> Result<CutPoseResponse, ServiceError> {
         let engine = self.engine()?.clone();
         let catalog = self.catalog()?.clone();
+        crate::budget::check_frame(&request, self.config.max_image_pixels)?;
         let response = self.run_blocking(move || process_frame(&*engine, &catalog, request)).await?;
         self.metrics.observe_stages(&response.stages);
         Ok(response)
@@ -243,14 +269,6 @@ impl Service {
 
 fn not_ready() -> ServiceError {
     ServiceError::Unavailable("models are still loading".to_string())
-}
-
-struct GaugeGuard<'a>(&'a Metrics);
-
-impl Drop for GaugeGuard<'_> {
-    fn drop(&mut self) {
-        self.0.in_flight.dec();
-    }
 }
 
 fn check_unit(name: &str, v: Option<f32>) -> Result<(), ServiceError> {

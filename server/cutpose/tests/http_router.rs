@@ -103,7 +103,7 @@ async fn good_frame_returns_a_cut_pose_with_timings() {
 
 #[tokio::test]
 async fn every_bad_input_gets_its_status_and_the_server_stays_healthy() {
-    let app = router(service(), &HttpConfig { max_body_bytes: 2 * 1024 * 1024 });
+    let app = router(service(), &HttpConfig { max_body_bytes: 2 * 1024 * 1024, ..HttpConfig::default() });
     let rgb = rgb_png(640, 480);
     let depth = depth_png(640, 480, 500);
     let truncated = &rgb[..rgb.len() / 2];

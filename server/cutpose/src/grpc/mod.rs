@@ -12,12 +12,13 @@
 //! # Errors
 //! [`ServiceError`] maps to a status once, here: `Malformed`, `UnsupportedMedia` and
 //! `Invalid` → `INVALID_ARGUMENT`; `TooLarge` → `RESOURCE_EXHAUSTED` (what grpc-go and gRPC
-//! C++ answer a message over the size limit with); `NotFound` → `NOT_FOUND`; `Overloaded` →
-//! `RESOURCE_EXHAUSTED`; `Unavailable` → `UNAVAILABLE`; `Internal` → `INTERNAL` with the
-//! generic text "internal error" (the detail is logged, never sent). A request that is not
-//! valid protobuf is `INVALID_ARGUMENT` too ([`codec`]). Every error status
-//! carries the error kind (the HTTP body's `type`) in the `cutpose-error-type` metadata,
-//! so a client can tell `payload_too_large` from `overloaded`.
+//! C++ answer a message over the size limit with); `NotFound` → `NOT_FOUND`;
+//! `RequestTimeout` → `DEADLINE_EXCEEDED`; `Overloaded` → `RESOURCE_EXHAUSTED`;
+//! `Unavailable` → `UNAVAILABLE`; `Internal` → `INTERNAL` with the generic text "internal
+//! error" (the detail is logged, never sent). A request that is not valid protobuf is
+//! `INVALID_ARGUMENT` too ([`codec`]). Every error status carries the error kind (the HTTP
+//! body's `type`) in the `cutpose-error-type` metadata, so a client can tell
+//! `payload_too_large` from `overloaded`.
 //!
 //! # Health
 //! `grpc.health.v1.Health` reports `NOT_SERVING` for the server (`""`) and each service
@@ -37,14 +38,14 @@ use std::time::Duration;
 
 use tokio::net::TcpListener;
 use tokio::sync::watch;
-use tokio_stream::StreamExt;
-use tokio_stream::wrappers::TcpListenerStream;
+use tokio_stream::wrappers::ReceiverStream;
 use tonic::metadata::MetadataValue;
 use tonic::service::Routes;
 use tonic::{Code, Status};
 use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
 
+use crate::conn::{Acceptor, Connections, Guarded};
 use crate::error::ServiceError;
 use crate::service::Service;
 
@@ -89,6 +90,7 @@ impl From<ServiceError> for Status {
             }
             ServiceError::TooLarge(_) | ServiceError::Overloaded(_) => Code::ResourceExhausted,
             ServiceError::NotFound(_) => Code::NotFound,
+            ServiceError::RequestTimeout(_) => Code::DeadlineExceeded,
             ServiceError::Unavailable(_) => Code::Unavailable,
             ServiceError::Internal(detail) => {
                 tracing::error!(%detail, "internal error");
@@ -187,12 +189,73 @@ pub async fn watch_readiness(reporter: HealthReporter, service: Service) {
     }
 }
 
+/// How the gRPC listener treats connections.
+#[derive(Clone)]
+pub struct GrpcListen {
+    /// The slots shared with the HTTP listener (gRPC connections are never evicted: a
+    /// stream may be quiet between frames).
+    pub connections: Connections,
+    /// A connection that sends nothing for this long after it opens is closed (the HTTP/2
+    /// handshake has no timeout of its own).
+    pub handshake_timeout: Duration,
+    /// Interval of HTTP/2 keep-alive pings; a peer that does not answer one within it is
+    /// dropped.
+    pub keepalive: Duration,
+}
+
+impl Default for GrpcListen {
+    fn default() -> Self {
+        Self {
+            connections: Connections::new(1024),
+            handshake_timeout: Duration::from_secs(10),
+            keepalive: Duration::from_secs(30),
+        }
+    }
+}
+
 /// Serves every gRPC service on `listener` until `shutdown` resolves, then reports
 /// `NOT_SERVING`, stops accepting, ends open streams with `UNAVAILABLE` (after their frame
-/// in progress) and lets the calls in flight finish.
+/// in progress) and lets the calls in flight finish. [`serve_with`] with the default limits.
 pub async fn serve(
     listener: TcpListener,
     service: Service,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), tonic::transport::Error> {
+    serve_with(listener, service, GrpcListen::default(), shutdown).await
+}
+
+/// Accepts on `listener` (with back-off, see [`Acceptor`]) for as long as the receiver of
+/// the returned stream lives.
+fn incoming(
+    listener: TcpListener,
+    listen: GrpcListen,
+) -> ReceiverStream<Result<Guarded<tokio::net::TcpStream>, std::io::Error>> {
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    let mut acceptor = Acceptor::new(listener, "grpc");
+    tokio::spawn(async move {
+        loop {
+            let stream = tokio::select! {
+                () = tx.closed() => break,
+                stream = acceptor.accept() => stream,
+            };
+            let Some(slot) = listen.connections.open(false) else {
+                tracing::debug!("connection cap reached with every connection busy: refused");
+                continue;
+            };
+            let io = Guarded::new(stream, slot, Some(listen.handshake_timeout));
+            if tx.send(Ok(io)).await.is_err() {
+                break;
+            }
+        }
+    });
+    ReceiverStream::new(rx)
+}
+
+/// [`serve`] with the connection limits and timeouts of `listen`.
+pub async fn serve_with(
+    listener: TcpListener,
+    service: Service,
+    listen: GrpcListen,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), tonic::transport::Error> {
     let (close_streams, closing) = watch::channel(false);
@@ -207,16 +270,12 @@ pub async fn serve(
             reporter.set_service_status(name, ServingStatus::NotServing).await;
         }
     };
-    // Small messages of a stream must not wait for Nagle's algorithm.
-    let incoming = TcpListenerStream::new(listener).map(|conn| {
-        if let Ok(c) = &conn {
-            let _ = c.set_nodelay(true);
-        }
-        conn
-    });
+    let keepalive = listen.keepalive;
     let result = tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(keepalive))
+        .http2_keepalive_timeout(Some(keepalive))
         .add_routes(routes)
-        .serve_with_incoming_shutdown(incoming, shutdown)
+        .serve_with_incoming_shutdown(incoming(listener, listen), shutdown)
         .await;
     watcher.abort();
     result

@@ -5,11 +5,17 @@
 //! - [`health`] — `/health/live`, `/health/ready`.
 //! - [`models`] — `GET /v1/models`, `GET /metrics`.
 //! - [`kserve`] — the KServe v2 / Open Inference Protocol under `/v2`.
+//! - [`admit`] — the routes that run models are admitted before their body is read.
+//! - [`listener`] — serving the router on a listener (timeouts, connection slots).
 
+mod admit;
 mod cut_poses;
 mod health;
 pub mod kserve;
+pub mod listener;
 mod models;
+
+use std::time::Duration;
 
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
@@ -41,11 +47,13 @@ pub const ROUTES: [&str; 10] = [
 pub struct HttpConfig {
     /// Largest request body, bytes (413 above it).
     pub max_body_bytes: usize,
+    /// Longest pause while a request body is read (408 after it).
+    pub body_idle_timeout: Duration,
 }
 
 impl Default for HttpConfig {
     fn default() -> Self {
-        Self { max_body_bytes: 32 * 1024 * 1024 }
+        Self { max_body_bytes: 32 * 1024 * 1024, body_idle_timeout: Duration::from_secs(10) }
     }
 }
 
@@ -57,6 +65,7 @@ pub fn status_of(e: &ServiceError) -> StatusCode {
         ServiceError::UnsupportedMedia(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
         ServiceError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
         ServiceError::NotFound(_) => StatusCode::NOT_FOUND,
+        ServiceError::RequestTimeout(_) => StatusCode::REQUEST_TIMEOUT,
         ServiceError::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
         ServiceError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
         ServiceError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -102,8 +111,12 @@ async fn fallback() -> HttpError {
 
 /// The router; tests call it with `oneshot`, `serve` binds it to a listener.
 pub fn router(service: Service, config: &HttpConfig) -> Router {
+    let admitted = middleware::from_fn_with_state(
+        admit::AdmitState { service: service.clone(), body_idle_timeout: config.body_idle_timeout },
+        admit::admit,
+    );
     Router::new()
-        .route("/v1/cut-poses", post(cut_poses::handler))
+        .route("/v1/cut-poses", post(cut_poses::handler).layer(admitted.clone()))
         .route("/v1/models", get(models::list))
         .route("/health/live", get(health::live))
         .route("/health/ready", get(health::ready))
@@ -115,8 +128,8 @@ pub fn router(service: Service, config: &HttpConfig) -> Router {
         .route("/v2/models/{name}/versions/{version}", get(kserve::model_metadata))
         .route("/v2/models/{name}/ready", get(kserve::model_ready))
         .route("/v2/models/{name}/versions/{version}/ready", get(kserve::model_ready))
-        .route("/v2/models/{name}/infer", post(kserve::infer))
-        .route("/v2/models/{name}/versions/{version}/infer", post(kserve::infer))
+        .route("/v2/models/{name}/infer", post(kserve::infer).layer(admitted.clone()))
+        .route("/v2/models/{name}/versions/{version}/infer", post(kserve::infer).layer(admitted))
         .fallback(fallback)
         .layer(middleware::from_fn_with_state(service.clone(), count_requests))
         .layer(DefaultBodyLimit::max(config.max_body_bytes))
