@@ -100,7 +100,8 @@ pub enum Stopped {
 
 /// A seconds flag as a duration (finite, ≥ 1 ms).
 fn seconds(flag: &str, value: f64) -> anyhow::Result<Duration> {
-    Duration::try_from_secs_f64(value.max(0.001)).map_err(|_| anyhow::anyhow!("--{flag}: {value} is not a duration"))
+    Duration::try_from_secs_f64(value.max(0.001))
+        .map_err(|_| anyhow::anyhow!("--{flag}: {value} is not a duration"))
 }
 
 /// The service, HTTP and connection settings from the command line.
@@ -167,8 +168,12 @@ pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<St
         handshake_timeout: limits.header_read_timeout,
         ..GrpcListen::default()
     };
-    let grpc_task =
-        tokio::spawn(crate::grpc::serve_with(grpc_listener, service.clone(), listen, stopped(stop_rx.clone())));
+    let grpc_task = tokio::spawn(crate::grpc::serve_with(
+        grpc_listener,
+        service.clone(),
+        listen,
+        stopped(stop_rx.clone()),
+    ));
 
     // Load in the background so liveness answers while the models warm up.
     let dir = args.models.clone();
@@ -197,7 +202,10 @@ pub async fn run(args: ServeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<St
     if engine.is_some() {
         signal().await;
     }
-    tracing::info!(grace_s = limits.shutdown_grace.as_secs_f64(), "shutting down: finishing requests in flight");
+    tracing::info!(
+        grace_s = limits.shutdown_grace.as_secs_f64(),
+        "shutting down: finishing requests in flight"
+    );
     let _ = stop_tx.send(true);
     let stopped = drain(http_task, grpc_task, &connections, limits.shutdown_grace).await?;
     if let Some(t) = stats_task {

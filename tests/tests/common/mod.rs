@@ -46,18 +46,45 @@ pub struct Server {
     pub grpc: String,
 }
 
+/// How [`Server::launch`] starts the server, beyond [`Server::start`]'s arguments.
+#[derive(Debug, Default)]
+pub struct Launch {
+    /// Run under `ulimit -n` of this many file descriptors.
+    pub nofile: Option<u32>,
+    /// Write the server's stderr (its log) to this file.
+    pub log: Option<PathBuf>,
+}
+
 impl Server {
     /// Starts the server on `models` with extra args and waits until `/health/ready` is 200.
     pub fn start(models: &Path, extra: &[&str]) -> Server {
+        Self::launch(models, extra, &Launch::default())
+    }
+
+    /// [`Server::start`] with an fd limit and a log file.
+    pub fn launch(models: &Path, extra: &[&str], launch: &Launch) -> Server {
         let (hp, gp) = (free_port(), free_port());
-        let child = Command::new(binary())
+        let mut command = match launch.nofile {
+            // `exec` keeps the shell's pid, so the child is the server itself.
+            Some(n) => {
+                let mut c = Command::new("sh");
+                c.arg("-c").arg(format!("ulimit -n {n} && exec \"$0\" \"$@\"")).arg(binary());
+                c
+            }
+            None => Command::new(binary()),
+        };
+        let stderr = match &launch.log {
+            Some(path) => Stdio::from(std::fs::File::create(path).expect("log file")),
+            None => Stdio::null(),
+        };
+        let child = command
             .arg("serve")
             .args(["--models", models.to_str().expect("utf-8 path")])
             .args(["--http", &format!("127.0.0.1:{hp}"), "--grpc", &format!("127.0.0.1:{gp}")])
             .args(extra)
             .current_dir(root())
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .expect("spawns");
         let server =
@@ -77,9 +104,38 @@ impl Server {
 
     /// Sends SIGTERM.
     pub fn terminate(&self) {
-        let status =
-            Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status().expect("kill runs");
+        self.signal("TERM");
+    }
+
+    /// Sends a signal by name (`TERM`, `INT`).
+    pub fn signal(&self, name: &str) {
+        let status = Command::new("kill")
+            .args([&format!("-{name}"), &self.child.id().to_string()])
+            .status()
+            .expect("kill runs");
         assert!(status.success());
+    }
+
+    /// `host:port` of the HTTP listener.
+    pub fn http_addr(&self) -> &str {
+        self.http.trim_start_matches("http://")
+    }
+
+    /// `host:port` of the gRPC listener.
+    pub fn grpc_addr(&self) -> &str {
+        self.grpc.trim_start_matches("http://")
+    }
+
+    /// Waits up to `limit` for the server to exit.
+    pub fn wait_exit(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + limit;
+        while Instant::now() < deadline {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
     }
 }
 

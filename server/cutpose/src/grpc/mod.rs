@@ -8,6 +8,7 @@
 //! - [`convert`] — `cutpose.v1` messages to and from the service's types.
 //! - [`codec`] — protobuf codec: a message that does not parse is `INVALID_ARGUMENT`.
 //! - [`kserve`] — `inference.GRPCInferenceService` (KServe v2 / Open Inference Protocol).
+//! - [`guard`] — busy connections and admission before the message is read.
 //!
 //! # Errors
 //! [`ServiceError`] maps to a status once, here: `Malformed`, `UnsupportedMedia` and
@@ -28,6 +29,7 @@
 pub mod codec;
 pub mod convert;
 pub mod cutpose_v1;
+pub mod guard;
 pub mod kserve;
 pub mod stream;
 
@@ -192,8 +194,8 @@ pub async fn watch_readiness(reporter: HealthReporter, service: Service) {
 /// How the gRPC listener treats connections.
 #[derive(Clone)]
 pub struct GrpcListen {
-    /// The slots shared with the HTTP listener (gRPC connections are never evicted: a
-    /// stream may be quiet between frames).
+    /// The slots shared with the HTTP listener (a connection with a call or stream open is
+    /// never evicted).
     pub connections: Connections,
     /// A connection that sends nothing for this long after it opens is closed (the HTTP/2
     /// handshake has no timeout of its own).
@@ -238,7 +240,7 @@ fn incoming(
                 () = tx.closed() => break,
                 stream = acceptor.accept() => stream,
             };
-            let Some(slot) = listen.connections.open(false) else {
+            let Some(slot) = listen.connections.open(true) else {
                 tracing::debug!("connection cap reached with every connection busy: refused");
                 continue;
             };
@@ -260,7 +262,7 @@ pub async fn serve_with(
 ) -> Result<(), tonic::transport::Error> {
     let (close_streams, closing) = watch::channel(false);
     let (routes, reporter) = routes_and_health(service.clone(), closing);
-    let watcher = tokio::spawn(watch_readiness(reporter.clone(), service)).abort_handle();
+    let watcher = tokio::spawn(watch_readiness(reporter.clone(), service.clone())).abort_handle();
     let stop_watching = watcher.clone();
     let shutdown = async move {
         shutdown.await;
@@ -274,6 +276,7 @@ pub async fn serve_with(
     let result = tonic::transport::Server::builder()
         .http2_keepalive_interval(Some(keepalive))
         .http2_keepalive_timeout(Some(keepalive))
+        .layer(guard::GuardLayer::new(service))
         .add_routes(routes)
         .serve_with_incoming_shutdown(incoming(listener, listen), shutdown)
         .await;
