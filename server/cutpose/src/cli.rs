@@ -93,7 +93,7 @@ pub struct ServeArgs {
     #[arg(long, env = "CUTPOSE_HEADER_READ_TIMEOUT_S", default_value_t = 10.0)]
     pub header_read_timeout_s: f64,
     /// Open connections, HTTP and gRPC together (lowered to the file-descriptor limit less
-    /// 64). At the cap a new connection closes the HTTP connection idle the longest.
+    /// 64). At the cap a new connection closes the oldest one with no request in progress.
     #[arg(long, env = "CUTPOSE_MAX_CONNECTIONS", default_value_t = 1024)]
     pub max_connections: usize,
     /// On SIGTERM or Ctrl-C, how long requests in flight may take to finish, seconds; what

@@ -1,11 +1,11 @@
 //! The connections of both listeners: accepting with back-off, one cap shared by HTTP and
-//! gRPC (kept under the process's file-descriptor limit), eviction of idle HTTP connections
-//! when the cap is reached, and a forced close of whatever is left when the drain ends.
+//! gRPC (kept under the process's file-descriptor limit), eviction of idle connections when
+//! the cap is reached, and a forced close of whatever is left when the drain ends.
 //!
 //! A flood of idle connections therefore cannot lock anyone out: at the cap, a new
-//! connection evicts the HTTP connection that has been idle (no request in progress) the
-//! longest, so `/health/live` stays reachable; and `accept` never runs into the fd limit
-//! and spins or logs on it every second.
+//! connection evicts the oldest connection with no request in progress, so `/health/live`
+//! stays reachable; and `accept` never runs into the fd limit and spins or logs on it
+//! every second.
 
 use std::collections::BTreeMap;
 use std::io;
@@ -84,9 +84,9 @@ impl Connections {
         self.0.open.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// A slot for a new connection. At the cap, the evictable connection idle the longest
-    /// (the oldest with no request in progress) is closed to make room; when none is idle
-    /// the new connection is refused (`None`: close it).
+    /// A slot for a new connection. At the cap, the oldest evictable connection with no
+    /// request in progress is closed to make room; when none is idle the new connection is
+    /// refused (`None`: close it).
     pub fn open(&self, evictable: bool) -> Option<Slot> {
         let mut open = self.lock();
         if open.len() >= self.0.cap {
