@@ -69,6 +69,10 @@ pub struct EngineOptions {
     pub max_delay: Duration,
     /// The execution provider asked for; the one in use is reported per model.
     pub provider: Provider,
+    /// ONNX Runtime's CPU memory arena and memory patterns. On (ONNX Runtime's default), each
+    /// session keeps the peak of every batch shape it has run; off, tensors are allocated
+    /// per run and freed after it (see docs/reliability.md for the cost of each).
+    pub cpu_arena: bool,
 }
 
 impl Default for EngineOptions {
@@ -82,6 +86,7 @@ impl Default for EngineOptions {
             max_batch: 8,
             max_delay: Duration::ZERO,
             provider: Provider::Cpu,
+            cpu_arena: true,
         }
     }
 }

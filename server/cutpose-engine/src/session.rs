@@ -30,7 +30,12 @@ fn builder(opts: &EngineOptions) -> Result<SessionBuilder, String> {
     if opts.intra_threads > 0 {
         b = b.with_intra_threads(opts.intra_threads).map_err(|e| e.to_string())?;
     }
-    Ok(b)
+    b.with_memory_pattern(opts.cpu_arena).map_err(|e| e.to_string())
+}
+
+/// The CPU provider, registered explicitly (after any other) for its arena setting.
+fn cpu(opts: &EngineOptions) -> ep::ExecutionProviderDispatch {
+    ep::CPU::default().with_arena_allocator(opts.cpu_arena).build()
 }
 
 /// Opens `path` with `opts`. CUDA, when asked for, is registered with `error_on_failure`
@@ -44,7 +49,7 @@ pub(crate) fn open(path: &Path, opts: &EngineOptions) -> Result<Opened, String> 
         match ep::CUDA::is_available() {
             Ok(true) => {
                 let cuda = ep::CUDA::default().build().error_on_failure();
-                match builder(opts)?.with_execution_providers([cuda]) {
+                match builder(opts)?.with_execution_providers([cuda, cpu(opts)]) {
                     Ok(mut b) => match b.commit_from_file(path) {
                         Ok(session) => {
                             return Ok(Opened { session, provider: Provider::Cuda, provider_note });
@@ -66,7 +71,11 @@ pub(crate) fn open(path: &Path, opts: &EngineOptions) -> Result<Opened, String> 
             tracing::warn!(model = %path.display(), "{note}");
         }
     }
-    let session = builder(opts)?.commit_from_file(path).map_err(|e| e.to_string())?;
+    let session = builder(opts)?
+        .with_execution_providers([cpu(opts)])
+        .map_err(|e| e.to_string())?
+        .commit_from_file(path)
+        .map_err(|e| e.to_string())?;
     Ok(Opened { session, provider: Provider::Cpu, provider_note })
 }
 

@@ -57,6 +57,10 @@ pub struct EngineArgs {
     /// Requests queued per model before the engine refuses more.
     #[arg(long, env = "CUTPOSE_QUEUE_CAPACITY", default_value_t = 64)]
     pub queue_capacity: usize,
+    /// ONNX Runtime's CPU memory arena and memory patterns (`true`|`false`): on, each session
+    /// keeps the peak memory of every batch shape it has run.
+    #[arg(long, env = "CUTPOSE_ORT_ARENA", default_value_t = true, action = clap::ArgAction::Set)]
+    pub ort_arena: bool,
 }
 
 /// `cutpose serve`.

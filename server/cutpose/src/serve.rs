@@ -32,6 +32,7 @@ pub fn engine_options(args: &EngineArgs, ort_lib: Option<PathBuf>) -> anyhow::Re
         max_batch: args.max_batch.max(1),
         max_delay: Duration::from_micros(args.max_queue_delay_us),
         provider,
+        cpu_arena: args.ort_arena,
         ..EngineOptions::default()
     })
 }
