@@ -63,15 +63,21 @@ def demo_body() -> bytes:
     )
 
 
+EXTRA_ARGS: list[str] = []
+EXTRA_ENV: dict[str, str] = {}
+
+
 class Server:
     def __init__(self, binary: str, args: list[str], nofile: int | None = None):
+        args = [*args, *EXTRA_ARGS]
         self.http_port, self.grpc_port = free_port(), free_port()
         self.log = tempfile.NamedTemporaryFile(prefix="cutpose-bench-", suffix=".log", delete=False)
         cmd = [binary, "serve", "--models", str(ROOT / "models"), "--http", f"127.0.0.1:{self.http_port}",
                "--grpc", f"127.0.0.1:{self.grpc_port}", *args]
         if nofile:
             cmd = ["sh", "-c", f'ulimit -n {nofile} && exec "$0" "$@"', *cmd]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self.log, cwd=ROOT)
+        env = {**os.environ, **EXTRA_ENV}
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self.log, cwd=ROOT, env=env)
         deadline = time.time() + 60
         while time.time() < deadline:
             if self.get("/health/ready", timeout=1)[0] == 200:
@@ -400,11 +406,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--bin", default=str(ROOT / "target" / "release" / "cutpose"))
     p.add_argument("--only", nargs="*", choices=list(SCENARIOS), default=list(SCENARIOS))
+    p.add_argument("--soak-requests", type=int, default=3000)
+    p.add_argument("--serve-arg", action="append", default=[], help="extra `cutpose serve` argument (repeat)")
+    p.add_argument("--env", action="append", default=[], help="KEY=VALUE for the server's environment (repeat)")
     args = p.parse_args()
+    EXTRA_ARGS.extend(args.serve_arg)
+    EXTRA_ENV.update(kv.split("=", 1) for kv in args.env)
+    SCENARIOS["soak"] = lambda binary: soak(binary, args.soak_requests)
     for name in args.only:
         t0 = time.time()
         result = SCENARIOS[name](args.bin)
-        print(json.dumps({"scenario": name, **result, "wall_s": round(time.time() - t0, 1)}), flush=True)
+        extra = {"serve_args": EXTRA_ARGS, "env": EXTRA_ENV} if EXTRA_ARGS or EXTRA_ENV else {}
+        print(json.dumps({"scenario": name, **extra, **result, "wall_s": round(time.time() - t0, 1)}), flush=True)
 
 
 if __name__ == "__main__":

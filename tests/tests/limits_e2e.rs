@@ -241,13 +241,14 @@ fn work_past_its_deadline_keeps_its_place_and_images_over_the_pixel_budget_are_r
     let bomb = declared_png(8192, 8192);
     let raw_opts: &[u8] = br#"{"depth_raw": {"dtype": "u16", "width": 3000, "height": 1000}}"#;
     let small = small_frame();
+    let raw_depth = vec![0u8; 3000 * 1000 * 2];
     type Parts<'a> = Vec<(&'a str, &'a [u8])>;
     let cases: Vec<(&str, Parts)> = vec![
         ("rgb over the budget", vec![("rgb", &big)]),
         ("declared 8192² RGBA16", vec![("rgb", &bomb)]),
         (
             "raw depth over the budget",
-            vec![("rgb", &small), ("depth", &[0u8; 8]), ("camera", camera), ("options", raw_opts)],
+            vec![("rgb", &small), ("depth", &raw_depth), ("camera", camera), ("options", raw_opts)],
         ),
     ];
     for (name, parts) in &cases {

@@ -1,5 +1,5 @@
 //! The pixel budget: a frame's images are measured from their headers (PNG `IHDR`, JPEG
-//! `SOF`, or `options.depth_raw`) and refused (413) over the budget *before* anything is
+//! `SOF`, or `options.depth_raw` with a body of that size) and refused (413) over the budget *before* anything is
 //! decoded, so a small file that declares a huge image cannot make the server allocate
 //! for it.
 
@@ -8,6 +8,7 @@ use std::io::Cursor;
 use image::ImageReader;
 
 use crate::error::ServiceError;
+use crate::input::RawDepthType;
 use crate::service::FrameRequest;
 
 /// Default budget, pixels per image: 4096 × 2048 (4K UHD fits). A frame of that size peaks
@@ -39,7 +40,19 @@ pub fn check_frame(request: &FrameRequest, max_pixels: u64) -> Result<(), Servic
         return Ok(());
     };
     match request.options.depth_raw {
-        Some(raw) => check("depth", raw.width as u64, raw.height as u64, max_pixels),
+        // Raw depth is as large as its body; a size the body does not match is the
+        // decoder's to refuse (422), a matching one is held to the budget like an image.
+        Some(raw) => {
+            let elem = match raw.dtype {
+                RawDepthType::U16 => 2,
+                RawDepthType::F32 => 4,
+            };
+            let pixels = raw.width.checked_mul(raw.height);
+            if pixels.and_then(|n| n.checked_mul(elem)) != Some(depth.len()) {
+                return Ok(());
+            }
+            check("depth", raw.width as u64, raw.height as u64, max_pixels)
+        }
         None => match header_size(depth) {
             Some((w, h)) => check("depth", w.into(), h.into(), max_pixels),
             None => Ok(()),
