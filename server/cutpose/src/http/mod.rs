@@ -5,11 +5,17 @@
 //! - [`health`] — `/health/live`, `/health/ready`.
 //! - [`models`] — `GET /v1/models`, `GET /metrics`.
 //! - [`kserve`] — the KServe v2 / Open Inference Protocol under `/v2`.
+//! - [`admit`] — the routes that run models are admitted before their body is read.
+//! - [`listener`] — serving the router on a listener (timeouts, connection slots).
 
+mod admit;
 mod cut_poses;
 mod health;
 pub mod kserve;
+pub mod listener;
 mod models;
+
+use std::time::Duration;
 
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
@@ -43,6 +49,10 @@ fn routes() -> Vec<(&'static str, MethodRouter<Service>)> {
     ]
 }
 
+/// The routes that run models: admitted before their body is read ([`admit`]).
+const RUNS_MODELS: [&str; 3] =
+    ["/v1/cut-poses", "/v2/models/{name}/infer", "/v2/models/{name}/versions/{version}/infer"];
+
 /// The `route` label values of the request metrics: every route, then `other` (no route
 /// matched).
 pub fn route_names() -> Vec<&'static str> {
@@ -54,11 +64,13 @@ pub fn route_names() -> Vec<&'static str> {
 pub struct HttpConfig {
     /// Largest request body, bytes (413 above it).
     pub max_body_bytes: usize,
+    /// Longest pause while a request body is read (408 after it).
+    pub body_idle_timeout: Duration,
 }
 
 impl Default for HttpConfig {
     fn default() -> Self {
-        Self { max_body_bytes: 32 * 1024 * 1024 }
+        Self { max_body_bytes: 32 * 1024 * 1024, body_idle_timeout: Duration::from_secs(10) }
     }
 }
 
@@ -70,6 +82,7 @@ pub fn status_of(e: &ServiceError) -> StatusCode {
         ServiceError::UnsupportedMedia(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
         ServiceError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
         ServiceError::NotFound(_) => StatusCode::NOT_FOUND,
+        ServiceError::RequestTimeout(_) => StatusCode::REQUEST_TIMEOUT,
         ServiceError::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
         ServiceError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
         ServiceError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -116,9 +129,16 @@ async fn fallback() -> HttpError {
 
 /// The router; tests call it with `oneshot`, `serve` binds it to a listener.
 pub fn router(service: Service, config: &HttpConfig) -> Router {
+    let admitted = middleware::from_fn_with_state(
+        admit::AdmitState { service: service.clone(), body_idle_timeout: config.body_idle_timeout },
+        admit::admit,
+    );
     routes()
         .into_iter()
-        .fold(Router::new(), |router, (path, handler)| router.route(path, handler))
+        .fold(Router::new(), |router, (path, handler)| {
+            let handler = if RUNS_MODELS.contains(&path) { handler.layer(admitted.clone()) } else { handler };
+            router.route(path, handler)
+        })
         .fallback(fallback)
         .layer(middleware::from_fn_with_state(service.clone(), count_requests))
         .layer(DefaultBodyLimit::max(config.max_body_bytes))
