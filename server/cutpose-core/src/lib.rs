@@ -5,6 +5,7 @@
 //! with a fake engine and hand-computed values.
 //!
 //! # Layout
+//! - [`apple`] — apple pipeline P3: sphere Hough fruit model, grasp orientation, obstacle octree.
 //! - [`camera`] — pinhole intrinsics, deprojection (`x = (u − cx)·z/fx`).
 //! - [`depth`] — aligned depth images in metres and robust sampling at a pixel.
 //! - [`boxes`] — boxes, detections, IoU and per-class NMS.
@@ -21,8 +22,10 @@
 //! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
 //! - [`track`] — targets tracked across the frames of a stream, with filtered cut points.
 //! - [`eval`] — metrics against ground truth, computed as pycocotools and the papers do.
-//! - [`testing`] — fake engine and fake models for tests.
+//! - `testing` — fake engine and fake models for tests (`cfg(test)` or the `testing`
+//!   feature; not part of the library's API).
 
+pub mod apple;
 pub mod boxes;
 pub mod camera;
 pub mod decode;
@@ -39,5 +42,6 @@ pub mod preprocess;
 pub mod pyliteral;
 pub mod target;
 pub mod temporal;
+#[cfg(any(test, feature = "testing"))]
 pub mod testing;
 pub mod track;

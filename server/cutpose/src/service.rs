@@ -8,12 +8,14 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
+use cutpose_core::apple::{AppleParams, Obstacle};
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::engine::Engine;
 use cutpose_core::formats::{ModelSpec, TensorInfo};
 use cutpose_core::fusion::DepthFusion;
 use cutpose_core::grape::GrapeParams;
+use cutpose_core::pipeline::apple::{AppleRunParams, run_apple};
 use cutpose_core::pipeline::grape::run_grape;
 use cutpose_core::pipeline::tomato::{TomatoParams, run_tomato};
 use cutpose_core::pipeline::{
@@ -24,6 +26,7 @@ use cutpose_core::target::Target;
 use serde::{Deserialize, Serialize};
 use tokio::sync::Semaphore;
 
+use crate::admission::{self, Admission};
 use crate::error::ServiceError;
 use crate::input::{self, RawDepth};
 use crate::metrics::Metrics;
@@ -57,11 +60,17 @@ pub struct ServiceConfig {
     pub max_in_flight: usize,
     /// Deadline of one request.
     pub request_timeout: Duration,
+    /// Largest colour or depth image, pixels (413 above it, before decoding).
+    pub max_image_pixels: u64,
 }
 
 impl Default for ServiceConfig {
     fn default() -> Self {
-        Self { max_in_flight: 8, request_timeout: Duration::from_secs(30) }
+        Self {
+            max_in_flight: 8,
+            request_timeout: Duration::from_secs(30),
+            max_image_pixels: crate::budget::DEFAULT_MAX_IMAGE_PIXELS,
+        }
     }
 }
 
@@ -75,7 +84,7 @@ pub struct RequestOptions {
     pub detector: Option<String>,
     /// Use this keypoint model (or `yolov8-pose` detector) instead of the default.
     pub keypoints: Option<String>,
-    /// Use this segmenter (grape) instead of the default.
+    /// Use this segmenter (grape, apple) instead of the default.
     pub segmenter: Option<String>,
     /// Detection confidence threshold, `[0, 1]`.
     pub conf: Option<f32>,
@@ -91,6 +100,8 @@ pub struct RequestOptions {
     pub base_from_camera: Option<[[f64; 4]; 4]>,
     /// Layout of a raw (non-PNG) depth part.
     pub depth_raw: Option<RawDepth>,
+    /// Apple: the fruit radius range `[min, max]`, metres (default `[0.025, 0.06]`).
+    pub radius_range_m: Option<[f64; 2]>,
 }
 
 impl RequestOptions {
@@ -143,6 +154,10 @@ pub struct FrameRequest {
 pub struct CutPoseResponse {
     /// Every target found.
     pub targets: Vec<Target>,
+    /// Apple: obstacle boxes of branches and leaves (metres, camera frame; and base frame
+    /// with `base_from_camera`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obstacles: Option<Vec<Obstacle>>,
     /// Milliseconds per stage.
     pub timings_ms: BTreeMap<String, f64>,
     /// Which model played which role.
@@ -213,27 +228,45 @@ impl Service {
         self.loaded.get().map(|l| &l.engine).ok_or_else(not_ready)
     }
 
-    /// Runs `f` on the blocking pool under a permit and the request deadline.
+    /// Takes a place among the requests in flight (`Overloaded` when there is none, and
+    /// `Unavailable` before the models are loaded). Transports call it before reading a
+    /// body and run the handler in [`admission::scope`].
+    pub fn admit(&self) -> Result<Admission, ServiceError> {
+        if !self.is_ready() {
+            return Err(not_ready());
+        }
+        let permit = self.permits.clone().try_acquire_owned().map_err(|_| {
+            ServiceError::Overloaded(format!("{} requests already in flight", self.config.max_in_flight))
+        })?;
+        Ok(Admission::new(permit, self.metrics.in_flight.clone()))
+    }
+
+    /// Runs `f` on the blocking pool in the request's place (the transport's, or a new one)
+    /// and under the request deadline. Past the deadline the caller gets `Unavailable`, but
+    /// the place is kept until `f` really ends: blocking work cannot be interrupted, and
+    /// freeing its place would let memory grow past `max_in_flight` requests.
     pub async fn run_blocking<T: Send + 'static>(
         &self,
         f: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
     ) -> Result<T, ServiceError> {
-        if !self.is_ready() {
-            return Err(not_ready());
-        }
-        let _permit = self.permits.clone().try_acquire_owned().map_err(|_| {
-            ServiceError::Overloaded(format!("{} requests already in flight", self.config.max_in_flight))
-        })?;
-        self.metrics.in_flight.inc();
-        let _gauge = GaugeGuard(&self.metrics);
-        let task = tokio::task::spawn_blocking(f);
-        match tokio::time::timeout(self.config.request_timeout, task).await {
+        let admission = match admission::take_scoped() {
+            Some(a) => a,
+            None => self.admit()?,
+        };
+        let mut task = tokio::task::spawn_blocking(f);
+        match tokio::time::timeout(self.config.request_timeout, &mut task).await {
             Ok(Ok(result)) => result,
             Ok(Err(join)) => Err(ServiceError::Internal(format!("pipeline task failed: {join}"))),
-            Err(_) => Err(ServiceError::Unavailable(format!(
-                "deadline of {:?} passed",
-                self.config.request_timeout
-            ))),
+            Err(_) => {
+                tokio::spawn(async move {
+                    let _ = task.await;
+                    drop(admission);
+                });
+                Err(ServiceError::Unavailable(format!(
+                    "deadline of {:?} passed",
+                    self.config.request_timeout
+                )))
+            }
         }
     }
 
@@ -241,6 +274,7 @@ impl Service {
     pub async fn cut_poses(&self, request: FrameRequest) -> Result<CutPoseResponse, ServiceError> {
         let engine = self.engine()?.clone();
         let catalog = self.catalog()?.clone();
+        crate::budget::check_frame(&request, self.config.max_image_pixels)?;
         let response = self.run_blocking(move || process_frame(&*engine, &catalog, request)).await?;
         self.metrics.observe_stages(&response.stages);
         Ok(response)
@@ -249,14 +283,6 @@ impl Service {
 
 fn not_ready() -> ServiceError {
     ServiceError::Unavailable("models are still loading".to_string())
-}
-
-struct GaugeGuard<'a>(&'a Metrics);
-
-impl Drop for GaugeGuard<'_> {
-    fn drop(&mut self) {
-        self.0.in_flight.dec();
-    }
 }
 
 fn check_unit(name: &str, v: Option<f32>) -> Result<(), ServiceError> {
@@ -302,6 +328,7 @@ pub fn process_frame(
         .transpose()
         .map_err(|e| ServiceError::Invalid(e.to_string()))?;
     let kind = opts.pipeline.unwrap_or_default();
+    let apple = apple_params(kind, opts.radius_range_m)?;
     let models = catalog.resolve(kind, &opts.models())?;
 
     let mut timings = Timings::default();
@@ -327,6 +354,7 @@ pub fn process_frame(
         input::frame(rgb?, depth.transpose()?, camera)
     })?;
 
+    let mut obstacles = None;
     let targets = match models {
         PipelineModels::Tomato(tm) => {
             let mut params = TomatoParams::for_models(&tm);
@@ -342,14 +370,35 @@ pub fn process_frame(
             let nms = opts.nms_for(gm.detector);
             run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
         }
+        PipelineModels::Apple(am) => {
+            let params = AppleRunParams { nms: opts.nms_for(am.detector), apple, base_from_camera: base };
+            let out = run_apple(&frame, &am, &params, engine, &mut timings)?;
+            obstacles = Some(out.obstacles);
+            out.targets
+        }
     };
     timings.add("total", start.elapsed().as_secs_f64() * 1e3);
     Ok(CutPoseResponse {
         targets,
+        obstacles,
         timings_ms: timings.stages.iter().cloned().collect(),
         models: models.roles(),
         pipeline: kind,
         image_size: [frame.width(), frame.height()],
         stages: timings.stages,
     })
+}
+
+/// The apple constants with the request's radius range, checked; the option is refused for
+/// the other pipelines (it would be ignored).
+fn apple_params(kind: PipelineKind, radius_range_m: Option<[f64; 2]>) -> Result<AppleParams, ServiceError> {
+    match (kind, radius_range_m) {
+        (PipelineKind::Apple, Some([lo, hi])) => AppleParams::default()
+            .with_radius_range(lo, hi)
+            .map_err(|e| ServiceError::Invalid(format!("options.radius_range_m: {e}"))),
+        (_, Some(_)) => Err(ServiceError::Invalid(format!(
+            "options.radius_range_m applies to the apple pipeline only, not {kind}"
+        ))),
+        (_, None) => Ok(AppleParams::default()),
+    }
 }

@@ -3,14 +3,13 @@
 
 #![allow(dead_code)]
 
-use std::io::Cursor;
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use image::{DynamicImage, ImageFormat};
+use image::DynamicImage;
 
 /// The repository root.
 pub fn root() -> PathBuf {
@@ -46,18 +45,45 @@ pub struct Server {
     pub grpc: String,
 }
 
+/// How [`Server::launch`] starts the server, beyond [`Server::start`]'s arguments.
+#[derive(Debug, Default)]
+pub struct Launch {
+    /// Run under `ulimit -n` of this many file descriptors.
+    pub nofile: Option<u32>,
+    /// Write the server's stderr (its log) to this file.
+    pub log: Option<PathBuf>,
+}
+
 impl Server {
     /// Starts the server on `models` with extra args and waits until `/health/ready` is 200.
     pub fn start(models: &Path, extra: &[&str]) -> Server {
+        Self::launch(models, extra, &Launch::default())
+    }
+
+    /// [`Server::start`] with an fd limit and a log file.
+    pub fn launch(models: &Path, extra: &[&str], launch: &Launch) -> Server {
         let (hp, gp) = (free_port(), free_port());
-        let child = Command::new(binary())
+        let mut command = match launch.nofile {
+            // `exec` keeps the shell's pid, so the child is the server itself.
+            Some(n) => {
+                let mut c = Command::new("sh");
+                c.arg("-c").arg(format!("ulimit -n {n} && exec \"$0\" \"$@\"")).arg(binary());
+                c
+            }
+            None => Command::new(binary()),
+        };
+        let stderr = match &launch.log {
+            Some(path) => Stdio::from(std::fs::File::create(path).expect("log file")),
+            None => Stdio::null(),
+        };
+        let child = command
             .arg("serve")
             .args(["--models", models.to_str().expect("utf-8 path")])
             .args(["--http", &format!("127.0.0.1:{hp}"), "--grpc", &format!("127.0.0.1:{gp}")])
             .args(extra)
             .current_dir(root())
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .expect("spawns");
         let server =
@@ -77,9 +103,38 @@ impl Server {
 
     /// Sends SIGTERM.
     pub fn terminate(&self) {
-        let status =
-            Command::new("kill").args(["-TERM", &self.child.id().to_string()]).status().expect("kill runs");
+        self.signal("TERM");
+    }
+
+    /// Sends a signal by name (`TERM`, `INT`).
+    pub fn signal(&self, name: &str) {
+        let status = Command::new("kill")
+            .args([&format!("-{name}"), &self.child.id().to_string()])
+            .status()
+            .expect("kill runs");
         assert!(status.success());
+    }
+
+    /// `host:port` of the HTTP listener.
+    pub fn http_addr(&self) -> &str {
+        self.http.trim_start_matches("http://")
+    }
+
+    /// `host:port` of the gRPC listener.
+    pub fn grpc_addr(&self) -> &str {
+        self.grpc.trim_start_matches("http://")
+    }
+
+    /// Waits up to `limit` for the server to exit.
+    pub fn wait_exit(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + limit;
+        while Instant::now() < deadline {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
     }
 }
 
@@ -92,27 +147,12 @@ impl Drop for Server {
 
 /// PNG bytes of an image.
 pub fn png(img: DynamicImage) -> Vec<u8> {
-    let mut out = Vec::new();
-    img.write_to(&mut Cursor::new(&mut out), ImageFormat::Png).expect("encodes");
-    out
+    cutpose_testkit::png(&img)
 }
 
 /// A multipart body and its content type.
 pub fn multipart(parts: &[(&str, &[u8])]) -> (String, Vec<u8>) {
-    let boundary = "cutposeE2eBoundary7";
-    let mut body = Vec::new();
-    for (name, bytes) in parts {
-        body.extend_from_slice(
-            format!(
-                "--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\n\r\n"
-            )
-            .as_bytes(),
-        );
-        body.extend_from_slice(bytes);
-        body.extend_from_slice(b"\r\n");
-    }
-    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
-    (format!("multipart/form-data; boundary={boundary}"), body)
+    cutpose_testkit::multipart_body(parts)
 }
 
 /// POSTs a frame to `/v1/cut-poses`; returns status and JSON body.
