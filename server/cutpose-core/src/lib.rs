@@ -15,6 +15,7 @@
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
 //! - [`fusion`] — depth fusion: keypoints → robust 3D pedicel (sphere + line fits).
 //! - [`frame`], [`target`] — what pipelines take and return.
+//! - [`cloud`] — point-cloud pipeline P4: PLY/PCD, voxels, colour SVM, layer energy.
 //! - [`grape`] — grape pipeline P2: ROI segmentation, region depth, fallbacks, temporal filters.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
@@ -25,6 +26,7 @@
 
 pub mod boxes;
 pub mod camera;
+pub mod cloud;
 pub mod decode;
 pub mod depth;
 pub mod engine;
