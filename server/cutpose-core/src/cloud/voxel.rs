@@ -222,7 +222,7 @@ mod tests {
         let frame = LayerFrame::identity();
         let points = [
             PointXyzRgb::new([0.001, 0.002, 0.003], [255, 0, 0]),
-            PointXyzRgb::new([0.003, 0.004, 0.001], [255, 0, 0]),
+            PointXyzRgb::new([0.003, 0.0035, 0.001], [255, 0, 0]),
             PointXyzRgb::new([-0.001, 0.002, 0.003], [0, 255, 0]),
             PointXyzRgb::new([f32::NAN, 0.0, 0.0], [0, 0, 0]),
         ];
@@ -234,7 +234,7 @@ mod tests {
         let vox = v.dense.voxel(slot);
         assert_eq!(vox.count, 2);
         let c = vox.centroid_m();
-        assert!((c[0] - 0.002).abs() < 1e-9 && (c[1] - 0.003).abs() < 1e-9 && (c[2] - 0.002).abs() < 1e-9);
+        assert!((c[0] - 0.002).abs() < 1e-9 && (c[1] - 0.00275).abs() < 1e-9 && (c[2] - 0.002).abs() < 1e-9);
         assert_eq!(vox.mean_rgb(), [1.0, 0.0, 0.0]);
         assert_eq!(v.sparse.voxel(vox.parent).index, VoxelIndex { x: 0, y: 0, z: 0 });
         let left = v.dense.find(VoxelIndex { x: -1, y: 0, z: 0 }).expect("left voxel");

@@ -1,0 +1,160 @@
+//! Benchmark and accuracy sweep of pipeline P4 on rendered trusses
+//! (`cargo run --release -p cutpose-core --example cloud_bench`).
+//!
+//! Speed: one thread, from points (already in memory) to cut poses, at 10k–1M points: the
+//! same three-truss scene rendered at growing resolution (the focal length grows with the
+//! width, so the scene is the same, sampled more densely). Median of `RUNS` runs after a
+//! warm-up. Accuracy: `--accuracy N` runs N scenes (3 trusses each) at 640×480 and prints
+//! the share of cut points within 5 mm of the peduncle axis, the bunch order and the
+//! direction error.
+//!
+//! `--write-demo DIR` writes the demo cloud (`DIR/truss.ply`, binary little endian) and the
+//! demo classifier trained on another scene (`DIR/tomato-color-svm.json`).
+
+use std::time::Instant;
+
+use cutpose_core::cloud::synthetic::{SceneParams, colour_samples, render_trusses};
+use cutpose_core::cloud::{
+    CloudParams, ColorClassifier, PointXyzRgb, TrainParams, cloud_cut_poses, points_from_frame,
+    train_linear_svm,
+};
+use cutpose_core::pipeline::Timings;
+
+const RUNS: usize = 31;
+
+fn classifier() -> ColorClassifier {
+    let scene = render_trusses(&SceneParams::default(), 1000);
+    train_linear_svm(&colour_samples(&scene, 3), &TrainParams::default()).expect("train").0
+}
+
+fn points_at(width: u32, seed: u64) -> Vec<PointXyzRgb> {
+    let height = width * 3 / 4;
+    let p =
+        SceneParams { width, height, focal_px: 600.0 * f64::from(width) / 640.0, ..SceneParams::default() };
+    let scene = render_trusses(&p, seed);
+    points_from_frame(&scene.frame, CloudParams::default().depth_range()).expect("points")
+}
+
+fn speed(classifier: &ColorClassifier) {
+    let params = CloudParams::default();
+    println!(
+        "| points | median ms | ms per 100k points | voxelise | classify | regions | layers | bunches cut |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for width in [130u32, 226, 306, 414, 720, 1320] {
+        let points = points_at(width, 7);
+        let mut times = Vec::with_capacity(RUNS);
+        let mut stages = Timings::default();
+        let mut cut = 0;
+        for run in 0..=RUNS {
+            let mut t = Timings::default();
+            let start = Instant::now();
+            let out = cloud_cut_poses(&points, classifier, &params, &mut t).expect("run");
+            let ms = start.elapsed().as_secs_f64() * 1e3;
+            if run > 0 {
+                times.push(ms);
+                stages.merge(&t);
+            }
+            cut = out.iter().filter(|b| b.cut.is_ok()).count();
+        }
+        times.sort_by(f64::total_cmp);
+        let median = times[times.len() / 2];
+        let per = |s: &str| stages.total_of(s) / RUNS as f64;
+        println!(
+            "| {} | {median:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {cut} |",
+            points.len(),
+            median / points.len() as f64 * 1e5,
+            per("voxelise"),
+            per("classify"),
+            per("regions"),
+            per("layers")
+        );
+    }
+}
+
+fn accuracy(classifier: &ColorClassifier, scenes: u64) {
+    let params = CloudParams::default();
+    let (mut seen, mut hidden, mut within, mut order_right, mut no_cut) = (0, 0, 0, 0, 0);
+    let mut errors_mm = Vec::new();
+    let mut angles = Vec::new();
+    for seed in 0..scenes {
+        let scene = render_trusses(&SceneParams::default(), 10_000 + seed);
+        let points = points_from_frame(&scene.frame, params.depth_range()).expect("points");
+        let out = cloud_cut_poses(&points, classifier, &params, &mut Timings::default()).expect("run");
+        let order = out.len() == scene.trusses.len()
+            && out.iter().zip(&scene.trusses).all(|(b, t)| {
+                t.fruit_centres.iter().map(|c| (c - b.centroid).norm()).fold(f64::MAX, f64::min) < 0.08
+            });
+        order_right += usize::from(order);
+        for (b, t) in out.iter().zip(&scene.trusses) {
+            if t.peduncle_visible < 0.5 {
+                hidden += 1;
+                continue;
+            }
+            seen += 1;
+            match &b.cut {
+                Ok(c) => {
+                    let d = t.distance_to_axis_m(&c.position);
+                    within += usize::from(d <= 0.005);
+                    errors_mm.push(d * 1e3);
+                    let truth = (t.peduncle_top - t.peduncle_bottom).normalize();
+                    angles.push(c.direction.dot(&truth).clamp(-1.0, 1.0).acos().to_degrees());
+                }
+                Err(_) => no_cut += 1,
+            }
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let p95 = |v: &Vec<f64>| v.get(v.len() * 95 / 100).copied().unwrap_or(f64::NAN);
+    println!(
+        "scenes {scenes}: bunch order right in {order_right}; peduncles seen {seen} (hidden by leaves {hidden})"
+    );
+    println!(
+        "cut within 5 mm of the axis: {within}/{seen} = {:.1} %; no cut {no_cut}; distance median {:.2} mm, p95 {:.2} mm",
+        100.0 * within as f64 / seen.max(1) as f64,
+        median(&mut errors_mm),
+        p95(&errors_mm)
+    );
+    println!("direction error median {:.1}°, p95 {:.1}°", median(&mut angles), p95(&angles));
+}
+
+fn write_demo(dir: &str, classifier: &ColorClassifier) {
+    let scene = render_trusses(&SceneParams::default(), 42);
+    let points = points_from_frame(&scene.frame, CloudParams::default().depth_range()).expect("points");
+    let mut ply = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment cutpose demo: three rendered trusses (cloud_bench --write-demo)\n\
+element vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\n\
+property uchar blue\nend_header\n",
+        points.len()
+    )
+    .into_bytes();
+    for p in &points {
+        for v in p.xyz_m {
+            ply.extend_from_slice(&v.to_le_bytes());
+        }
+        ply.extend_from_slice(&p.rgb);
+    }
+    std::fs::create_dir_all(dir).expect("mkdir");
+    std::fs::write(format!("{dir}/truss.ply"), ply).expect("write ply");
+    std::fs::write(format!("{dir}/tomato-color-svm.json"), classifier.to_json() + "\n").expect("write json");
+    for t in &scene.trusses {
+        println!("truth: peduncle {:?} → {:?}", t.peduncle_bottom, t.peduncle_top);
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let classifier = classifier();
+    if let Some(k) = args.iter().position(|a| a == "--write-demo") {
+        write_demo(args.get(k + 1).map_or("examples/cloud", String::as_str), &classifier);
+        return;
+    }
+    if let Some(k) = args.iter().position(|a| a == "--accuracy") {
+        accuracy(&classifier, args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(100));
+        return;
+    }
+    speed(&classifier);
+}
