@@ -28,6 +28,8 @@ pub enum Command {
     Serve(ServeArgs),
     /// Score a folder of images (batch pipeline, optional ground truth).
     Score(ScoreArgs),
+    /// Train P4's colour classifier (linear SVM) from labelled samples.
+    TrainSvm(crate::train_svm::TrainSvmArgs),
     /// Inspect a model repository.
     Models {
         /// list | check

@@ -13,6 +13,7 @@
 //! - [`serve`] — wiring: load the repository, bind, serve, shut down.
 //! - [`models_cmd`] — `models list` / `models check`.
 //! - [`score`] — batch scoring of image folders.
+//! - [`train_svm`] — `train-svm`: the colour classifier of pipeline P4 from labelled samples.
 
 pub mod cli;
 pub mod error;
@@ -25,3 +26,4 @@ pub mod models_cmd;
 pub mod score;
 pub mod serve;
 pub mod service;
+pub mod train_svm;
