@@ -123,7 +123,8 @@ fn accuracy(classifier: &ColorClassifier, scenes: u64) {
 
 fn write_demo(dir: &str, classifier: &ColorClassifier) {
     // A small demo: 320×240 at f = 300 px, no wall (≈ 20k points, a few hundred kB).
-    let demo = SceneParams { width: 320, height: 240, focal_px: 300.0, wall: false, ..SceneParams::default() };
+    let demo =
+        SceneParams { width: 320, height: 240, focal_px: 300.0, wall: false, ..SceneParams::default() };
     let scene = render_trusses(&demo, 42);
     let points = points_from_frame(&scene.frame, CloudParams::default().depth_range()).expect("points");
     let mut ply = format!(
