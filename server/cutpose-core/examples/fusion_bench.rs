@@ -2,15 +2,37 @@
 //! synthetic scenes (`cargo run --release -p cutpose-core --example fusion_bench`).
 //!
 //! `--dump NOISE_PERCENT` instead prints one line per scene (errors and diagnostics) for
-//! investigating the accuracy suite.
+//! investigating the accuracy suite; `--keypoint-noise [DEPTH_PERCENT]` prints the accuracy
+//! table under 2D keypoint noise (σ = 1, 2, 3 px plus 5 % gross errors; `docs/fusion.md`).
 
-#[path = "../tests/common/scene.rs"]
-mod scene;
+#[path = "../tests/common/mod.rs"]
+mod common;
 
 use std::time::Instant;
 
+use common::accuracy::{HEADER, KEYPOINT_MODES, case_label, keypoint_sweep, stats};
+use common::scene::{self as scene, DepthNoise, KeypointNoise, Scene};
 use cutpose_core::fusion::{DepthFusion, FusionParams, fuse_pedicel};
-use scene::{DepthNoise, Scene};
+
+/// The accuracy table under keypoint noise, 150 scenes per case.
+fn keypoint_noise_table(depth_percent: f64) {
+    let cases = [
+        KeypointNoise::exact(1.0),
+        KeypointNoise::with_gross(1.0),
+        KeypointNoise::with_gross(2.0),
+        KeypointNoise { gross_prob: 0.0, ..KeypointNoise::with_gross(2.0) },
+        KeypointNoise::with_gross(3.0),
+    ];
+    let results = keypoint_sweep(150, depth_percent, &cases);
+    println!("150 scenes per case (50 hidden calyxes), {depth_percent} % depth noise.\n\n{HEADER}");
+    for (c, case) in cases.iter().enumerate() {
+        for (m, (name, _, _)) in KEYPOINT_MODES.iter().enumerate() {
+            for (label, group) in [("all", None), ("visible", Some(false)), ("hidden", Some(true))] {
+                println!("{}", stats(&results[c][m], group).row(name, &case_label(case), label));
+            }
+        }
+    }
+}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -23,6 +45,10 @@ fn main() {
         params.fruit_max_points = v.parse().unwrap_or(2000);
     }
     let no_branch = std::env::var("NO_BRANCH").is_ok();
+    if let Some(k) = args.iter().position(|a| a == "--keypoint-noise") {
+        keypoint_noise_table(args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(1.0));
+        return;
+    }
     if let Some(k) = args.iter().position(|a| a == "--dump") {
         let percent: f64 = args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(1.0);
         let base: u64 = std::env::var("SEED_BASE").ok().and_then(|v| v.parse().ok()).unwrap_or(1000);
@@ -66,11 +92,17 @@ fn main() {
         return;
     }
     let start = Instant::now();
-    let prepared: Vec<(Scene, cutpose_core::depth::DepthImage)> = (0..scenes)
+    // Keypoints with σ = 2 px errors (5 % gross), which the observation reports.
+    let prepared: Vec<(
+        scene::Scene,
+        cutpose_core::depth::DepthImage,
+        cutpose_core::fusion::PedicelObservation,
+    )> = (0..scenes)
         .map(|s| {
             let scene = Scene::generate(1000 + s, s % 3 == 0);
             let depth = scene.depth(&DepthNoise::realsense(1.0), s);
-            (scene, depth)
+            let obs = scene.noisy_obs(&KeypointNoise::with_gross(2.0), s);
+            (scene, depth, obs)
         })
         .collect();
     println!("rendered {scenes} scenes in {:.1} ms", start.elapsed().as_secs_f64() * 1e3);
@@ -78,14 +110,15 @@ fn main() {
     // REPEATS runs, which estimates the unloaded cost; the plain median of all runs is
     // printed too.
     let repeats: usize = std::env::var("REPEATS").ok().and_then(|v| v.parse().ok()).unwrap_or(10);
-    for (mode, name) in [(DepthFusion::Sample, "sample"), (DepthFusion::Fit, "fit")] {
+    for (name, mode, refine) in KEYPOINT_MODES {
+        let params = FusionParams { refine_keypoints: refine, ..params.clone() };
         let mut best_us = Vec::new();
         let mut all_us = Vec::new();
-        for (scene, depth) in &prepared {
+        for (scene, depth, obs) in &prepared {
             let mut best = f64::INFINITY;
             for _ in 0..repeats {
                 let t0 = Instant::now();
-                let fused = fuse_pedicel(depth, &scene.camera, &scene.obs, mode, &params);
+                let fused = fuse_pedicel(depth, &scene.camera, obs, mode, &params);
                 let us = t0.elapsed().as_secs_f64() * 1e6;
                 std::hint::black_box(&fused);
                 best = best.min(us);
@@ -98,7 +131,7 @@ fn main() {
             v[((v.len() - 1) as f64 * q).round() as usize]
         };
         println!(
-            "{name:>6}: best-of-{repeats} per target: median {:7.1} µs, p90 {:7.1} µs, max {:7.1} µs | all runs: median {:7.1} µs",
+            "{name:>20}: best-of-{repeats} per target: median {:7.1} µs, p90 {:7.1} µs, max {:7.1} µs | all runs: median {:7.1} µs",
             pct(&mut best_us, 0.5),
             pct(&mut best_us, 0.9),
             pct(&mut best_us, 1.0),

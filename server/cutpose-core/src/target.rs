@@ -2,11 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::apple::FruitSphere;
 use crate::pose::CutPose;
 
 /// A keypoint in image pixels, with its 3D position when depth allowed it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Keypoint {
     /// Name from the keypoint model (`abscission`, `calyx`, …).
     pub name: String,
@@ -16,6 +15,14 @@ pub struct Keypoint {
     pub score: f64,
     /// `[x, y, z]` in the camera frame, metres; `None` without valid depth.
     pub xyz: Option<[f64; 3]>,
+    /// One-sigma 2D uncertainty `[σ_u, σ_v]`, pixels of the original image, when the model
+    /// reports one (SimCC: the spread of its response around the peak).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_px: Option<[f64; 2]>,
+    /// `[u, v]` moved by the depth fusion onto the stem's and fruit's depth pixels, when it
+    /// refined this keypoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refined_uv: Option<[f64; 2]>,
 }
 
 /// One detected object and, when it could be computed, where to cut it.
@@ -41,22 +48,6 @@ pub struct Target {
     /// Stable identity across the frames of a stream.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub track_id: Option<u64>,
-    /// P3 (apple): the fitted fruit sphere.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fruit: Option<FruitSphere>,
-    /// P3 (apple): the grasp pose at the fruit's centre (`method: "sphere-hough"`;
-    /// `direction` is the approach axis).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub grasp_pose: Option<CutPose>,
-}
-
-impl Target {
-    /// The 3D point a tracker follows: the cut point, else the grasp point, in the camera
-    /// frame or (`in_base`) the base frame.
-    pub fn tracked_point(&self, in_base: bool) -> Option<[f64; 3]> {
-        let pose = self.cut_pose.as_ref().or(self.grasp_pose.as_ref())?;
-        if in_base { pose.position_base } else { Some(pose.position) }
-    }
 }
 
 /// Replaces non-finite values by `None`, so no NaN or infinity ever reaches a response.

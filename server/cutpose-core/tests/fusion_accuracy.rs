@@ -11,24 +11,14 @@ mod common;
 
 use std::fmt::Write as _;
 
-use common::scene::{DepthNoise, Scene};
+use common::accuracy::{HEADER, Outcome, stats};
+use common::scene::{DepthNoise, KeypointNoise, Scene};
 use cutpose_core::fusion::{DepthFusion, FusionParams, fuse_pedicel};
 
 /// Scenes per noise level; every third one hides its calyx.
 const SCENES: u64 = 150;
 const NOISE_PERCENT: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
 const MODES: [(DepthFusion, &str); 2] = [(DepthFusion::Sample, "sample"), (DepthFusion::Fit, "fit")];
-
-/// One fused target's errors.
-#[derive(Debug, Clone, Copy)]
-struct Outcome {
-    hidden: bool,
-    direction_err_deg: f64,
-    cut_err_mm: f64,
-    direction_std_deg: f64,
-    unreliable: bool,
-    hidden_judged: Option<bool>,
-}
 
 /// Errors per (mode, noise level); `None` where the fusion returned an error.
 type Results = Vec<Vec<Vec<Option<Outcome>>>>;
@@ -47,23 +37,10 @@ fn run_all() -> (Results, f64) {
                 }
                 for (m, (mode, _)) in MODES.iter().enumerate() {
                     let fused = fuse_pedicel(&depth, &scene.camera, &scene.obs, *mode, &params);
-                    out[m][k].push(fused.ok().map(|f| {
-                        assert!(f.is_finite(), "non-finite output in scene {s}");
-                        let t = &scene.truth;
-                        Outcome {
-                            hidden: t.calyx_hidden,
-                            direction_err_deg: f
-                                .direction
-                                .dot(&t.direction)
-                                .clamp(-1.0, 1.0)
-                                .acos()
-                                .to_degrees(),
-                            cut_err_mm: (f.cut_point - t.cut_point).norm() * 1e3,
-                            direction_std_deg: f.direction_std_deg,
-                            unreliable: f.unreliable.is_some(),
-                            hidden_judged: f.calyx_hidden,
-                        }
-                    }));
+                    let t = &scene.truth;
+                    out[m][k].push(
+                        fused.ok().map(|f| Outcome::of(&f, &t.direction, &t.cut_point, t.calyx_hidden)),
+                    );
                 }
             }
         }
@@ -84,56 +61,6 @@ fn run_all() -> (Results, f64) {
     (a, (ha + hb) / SCENES as f64)
 }
 
-fn percentile(values: &mut [f64], q: f64) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    values.sort_by(f64::total_cmp);
-    let pos = q * (values.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    values[lo] + (values[hi] - values[lo]) * (pos - lo as f64)
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Stats {
-    n: usize,
-    failed: usize,
-    dir_median: f64,
-    dir_p90: f64,
-    cut_median: f64,
-    cut_p90: f64,
-    unreliable: usize,
-    calibrated: f64,
-    hidden_correct: f64,
-}
-
-fn stats(outcomes: &[Option<Outcome>], hidden: Option<bool>) -> Stats {
-    let group: Vec<&Option<Outcome>> = outcomes
-        .iter()
-        .enumerate()
-        // Scene s hides its calyx when s % 3 == 0; failed targets keep their group by index.
-        .filter(|(s, _)| hidden.is_none_or(|h| (*s as u64).is_multiple_of(3) == h))
-        .map(|(_, o)| o)
-        .collect();
-    let ok: Vec<Outcome> = group.iter().filter_map(|o| **o).collect();
-    let mut dir: Vec<f64> = ok.iter().map(|o| o.direction_err_deg).collect();
-    let mut cut: Vec<f64> = ok.iter().map(|o| o.cut_err_mm).collect();
-    let within = ok.iter().filter(|o| o.direction_err_deg <= 2.0 * o.direction_std_deg).count();
-    let judged: Vec<&Outcome> = ok.iter().filter(|o| o.hidden_judged.is_some()).collect();
-    let correct = judged.iter().filter(|o| o.hidden_judged == Some(o.hidden)).count();
-    Stats {
-        n: group.len(),
-        failed: group.len() - ok.len(),
-        dir_median: percentile(&mut dir, 0.5),
-        dir_p90: percentile(&mut dir, 0.9),
-        cut_median: percentile(&mut cut, 0.5),
-        cut_p90: percentile(&mut cut, 0.9),
-        unreliable: ok.iter().filter(|o| o.unreliable).count(),
-        calibrated: within as f64 / ok.len().max(1) as f64,
-        hidden_correct: if judged.is_empty() { f64::NAN } else { correct as f64 / judged.len() as f64 },
-    }
-}
-
 #[test]
 fn fit_fusion_meets_the_accuracy_goals() {
     let (results, hole_fraction) = run_all();
@@ -144,33 +71,13 @@ fn fit_fusion_meets_the_accuracy_goals() {
         SCENES.div_ceil(3),
         100.0 * hole_fraction
     );
-    let _ = writeln!(
-        table,
-        "| method | noise | calyx | n | dir. median ° | dir. p90 ° | cut median mm | cut p90 mm | failed | unreliable | err ≤ 2σ | hidden judged right |"
-    );
-    let _ = writeln!(table, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(table, "{HEADER}");
     let mut at = std::collections::HashMap::new();
     for (m, (_, name)) in MODES.iter().enumerate() {
         for (k, percent) in NOISE_PERCENT.iter().enumerate() {
             for (label, group) in [("all", None), ("visible", Some(false)), ("hidden", Some(true))] {
                 let s = stats(&results[m][k], group);
-                let judged = if s.hidden_correct.is_nan() {
-                    "–".to_string()
-                } else {
-                    format!("{:.0} %", 100.0 * s.hidden_correct)
-                };
-                let _ = writeln!(
-                    table,
-                    "| {name} | {percent:.1} % | {label} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.0} % | {judged} |",
-                    s.n,
-                    s.dir_median,
-                    s.dir_p90,
-                    s.cut_median,
-                    s.cut_p90,
-                    s.failed,
-                    s.unreliable,
-                    100.0 * s.calibrated,
-                );
+                let _ = writeln!(table, "{}", s.row(name, &format!("{percent:.1} %"), label));
                 at.insert((*name, k, label), s);
             }
         }
@@ -207,4 +114,26 @@ fn fit_fusion_meets_the_accuracy_goals() {
             assert!(s.dir_median < at[&("sample", k, "all")].dir_median);
         }
     }
+}
+
+/// Keypoint noise (issue 13): with σ = 2 px per axis plus 5 % gross errors at 1 % depth
+/// noise, refining the stem's line from its pixels beats fitting on the keypoint rays, and
+/// with exact keypoints it costs nothing. (The full sweep, σ = 1–3 px on 150 scenes, is
+/// `fusion_bench --keypoint-noise`.)
+#[test]
+fn refining_the_stem_line_beats_the_keypoint_rays() {
+    let cases = [KeypointNoise::with_gross(2.0), KeypointNoise::exact(1.0)];
+    let results = common::accuracy::keypoint_sweep(48, 1.0, &cases);
+    let [sample, rays, refined] = [0, 1, 2].map(|m| stats(&results[0][m], None));
+    println!("{HEADER}");
+    for (s, (name, _, _)) in [sample, rays, refined].iter().zip(common::accuracy::KEYPOINT_MODES) {
+        println!("{}", s.row(name, "σ 2 px + 5 % gross, 1 %", "all"));
+    }
+    assert!(refined.dir_median < rays.dir_median, "refined {refined:?} vs rays {rays:?}");
+    assert!(refined.failed * 25 <= refined.n, "refined fit fails on {} of {}", refined.failed, refined.n);
+    let [exact_rays, exact_refined] = [1, 2].map(|m| stats(&results[1][m], None));
+    assert!(
+        exact_refined.dir_median <= exact_rays.dir_median * 1.1 + 0.05,
+        "exact keypoints: refined {exact_refined:?} vs rays {exact_rays:?}"
+    );
 }

@@ -42,6 +42,7 @@ mod anchored;
 pub mod line;
 pub mod pedicel;
 mod pixels;
+mod refine;
 pub mod sample;
 pub mod sphere;
 pub mod stem;
@@ -54,7 +55,7 @@ use crate::camera::{CameraError, CameraIntrinsics};
 use crate::depth::{DepthImage, DepthSampling};
 
 pub use line::{LineFit, LineFitParams, fit_line_robust, keypoint_plane_normal};
-pub use sphere::{RayPrior, Sphere, SphereFit, SphereFitParams, fit_sphere_algebraic, fit_sphere_robust};
+pub use sphere::{RayPrior, Sphere, SphereFit, SphereFitParams, fit_sphere_robust};
 pub use stem::{FusedStem, StemFusionParams, fit_stem_points, fuse_stem};
 
 /// Which depth fusion lifts the keypoints (`depth_fusion = "sample" | "fit"`).
@@ -140,9 +141,16 @@ pub struct FusionParams {
     /// Below this calyx keypoint score, an otherwise undecided calyx is taken as hidden
     /// (default 0.3; keypoint models score occluded keypoints low).
     pub hidden_score_threshold: f64,
-    /// One-sigma error of the 2D keypoints, pixels, added to the reported uncertainty
-    /// (default 1.0; 0 when the keypoints are exact, as in the accuracy suite).
+    /// One-sigma error of the 2D keypoints per axis, pixels, when the observation carries
+    /// no [`PedicelObservation::sigma_px`] (default 1.0; 0 when the keypoints are exact, as
+    /// in the accuracy suite). It weights the keypoints against the stem's pixels when
+    /// `refine_keypoints` is on, and adds to the reported uncertainty.
     pub keypoint_sigma_px: f64,
+    /// Let the `fit` move the stem's 2D line onto its depth pixels (default true): the
+    /// keypoints become priors weighted by their sigma, the stem pixels' image positions the
+    /// evidence, and the fit runs again on the refined keypoints
+    /// ([`FusedPedicel::refined_uv`]). Off, the line stays on the keypoint rays.
+    pub refine_keypoints: bool,
     /// Stem radius used when too few stem pixels show its width, metres (default 0.0015).
     pub default_stem_radius_m: f64,
     /// RANSAC iterations per band (default 64).
@@ -179,6 +187,7 @@ impl Default for FusionParams {
             max_calyx_angle_deg: 75.0,
             hidden_score_threshold: 0.3,
             keypoint_sigma_px: 1.0,
+            refine_keypoints: true,
             default_stem_radius_m: 0.0015,
             ransac_iterations: 64,
             tukey_c: 4.685,
@@ -230,6 +239,10 @@ pub struct PedicelObservation {
     pub fruit_center_uv: Option<[f64; 2]>,
     /// Keypoint scores in the same order (branch, abscission, calyx, fruit centre).
     pub scores: [f64; 4],
+    /// One-sigma 2D error of each keypoint per axis `[σ_u, σ_v]`, pixels, same order, when
+    /// the keypoint model reports it (SimCC spread); `None` uses
+    /// [`FusionParams::keypoint_sigma_px`] for every keypoint.
+    pub sigma_px: Option<[[f64; 2]; 4]>,
     /// The detector box (fruit + pedicel).
     pub bbox: BBox,
     /// The fruit's mask when a segmenter ran; otherwise the box below the calyx is used.
@@ -286,6 +299,10 @@ pub struct FusedPedicel {
     pub unreliable: Option<String>,
     /// `"keypoints-fit"` or `"keypoints-sample"`.
     pub method: &'static str,
+    /// The 2D keypoints the fit moved onto the stem's and fruit's depth pixels, in the
+    /// model's order (branch, abscission, calyx, fruit centre), pixels; `None` where a
+    /// keypoint was not refined (always for `sample`).
+    pub refined_uv: [Option<[f64; 2]>; 4],
     /// Counts and intermediate estimates.
     pub diagnostics: FusionDiagnostics,
 }
@@ -371,7 +388,7 @@ pub fn fuse_pedicel(
     check_keypoints(depth, obs)?;
     match mode {
         DepthFusion::Sample => sample::sample_pedicel(depth, camera, obs, params),
-        DepthFusion::Fit => match pedicel::fit_pedicel(depth, camera, obs, params) {
+        DepthFusion::Fit => match refine::fit_refined(depth, camera, obs, params) {
             Ok(fused) => Ok(fused),
             Err(fit_error) => {
                 let mut fused =

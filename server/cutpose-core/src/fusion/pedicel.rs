@@ -23,6 +23,7 @@ use super::anchored::{
     ABSCISSION, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored, propagate, stem_radius_m,
 };
 use super::pixels::{BandPixel, Segment2, fruit_points, gather_band};
+use super::refine::{KeypointSpread, StemEvidence};
 use super::sample::{fruit_guard, sample_fruit, sample_keypoint};
 use super::sphere::{RayPrior, SphereFit, fit_sphere_robust};
 use super::{
@@ -57,13 +58,17 @@ struct Candidate {
     pedicel_radius_m: f64,
 }
 
-/// The `fit` fusion of one target; errors when the depth cannot support it.
+/// The `fit` fusion of one target with its stem bands `band_half_width_px` wide and the
+/// keypoints' 2D error `spread`; also the stem pixels that supported it. Errors when the
+/// depth cannot support a fit.
 pub(crate) fn fit_pedicel(
     depth: &DepthImage,
     camera: &CameraIntrinsics,
     obs: &PedicelObservation,
     params: &FusionParams,
-) -> Result<FusedPedicel, FusionError> {
+    band_half_width_px: f64,
+    spread: &KeypointSpread,
+) -> Result<(FusedPedicel, StemEvidence), FusionError> {
     let pedicel = Segment2::new(obs.calyx_uv, obs.abscission_uv)
         .ok_or(FusionError::Degenerate("abscission and calyx keypoints are less than a pixel apart"))?;
     let branch_uv = usable(depth, obs.branch_uv);
@@ -137,7 +142,7 @@ pub(crate) fn fit_pedicel(
     let gate = (gate.0.max(f64::from(params.sampling.min_m)), gate.1.min(f64::from(params.sampling.max_m)));
 
     // 4. The stem bands.
-    let half = params.band_half_width_px;
+    let half = band_half_width_px;
     let mut pedicel_px = gather_band(depth, camera, &pedicel, half, gate, peduncle.as_ref());
     let mut peduncle_px =
         peduncle.map(|s| gather_band(depth, camera, &s, half, gate, Some(&pedicel))).unwrap_or_default();
@@ -296,9 +301,8 @@ pub(crate) fn fit_pedicel(
             pos_var += probs[k] * (other_cut - cut_point).norm_squared();
         }
     }
-    let kp = params.keypoint_sigma_px;
-    dir_var += (kp * std::f64::consts::SQRT_2 / pedicel.length_px).powi(2);
-    pos_var += (kp * cut_point.z / focal_px).powi(2);
+    dir_var += spread.perp_var_px2 / pedicel.length_px.powi(2);
+    pos_var += spread.pos_var_px2 * (cut_point.z / focal_px).powi(2);
     let direction_std_deg = dir_var.sqrt().to_degrees();
     let position_std_m = pos_var.sqrt();
 
@@ -338,6 +342,7 @@ pub(crate) fn fit_pedicel(
         support_px,
         unreliable,
         method: METHOD_FIT,
+        refined_uv: [None; 4],
         diagnostics: FusionDiagnostics {
             pedicel_px: pedicel_inliers,
             peduncle_px: peduncle_inliers,
@@ -353,7 +358,20 @@ pub(crate) fn fit_pedicel(
             "the fit produced a point behind the camera or a non-finite value",
         ));
     }
-    Ok(fused)
+    let kept = |px: &[BandPixel], band: usize| -> Vec<BandPixel> {
+        match chosen.fit.inlier_mask.get(band) {
+            Some(mask) => px.iter().zip(mask).filter(|(_, m)| **m).map(|(p, _)| *p).collect(),
+            None => Vec::new(),
+        }
+    };
+    let evidence = StemEvidence {
+        pedicel: kept(&pedicel_px, 0),
+        peduncle: if peduncle.is_some() { kept(&peduncle_px, 1) } else { Vec::new() },
+        pedicel_radius_px: focal_px
+            * chosen.pedicel_radius_m
+            * chosen.fit.w[CALYX].max(chosen.fit.w[ABSCISSION]),
+    };
+    Ok((fused, evidence))
 }
 
 /// The calyx hypotheses a sphere allows, each with its inverse-depth prior.

@@ -6,7 +6,7 @@ use nalgebra::Point3;
 
 use super::{
     FusedPedicel, FusionDiagnostics, FusionError, FusionParams, KEYPOINT_NAMES, METHOD_SAMPLE,
-    PedicelObservation, pedicel::reliability, usable,
+    PedicelObservation, pedicel::reliability, refine::KeypointSpread, usable,
 };
 use crate::camera::CameraIntrinsics;
 use crate::depth::{BackgroundGuard, DepthImage, DepthSampling, median_m};
@@ -111,9 +111,10 @@ pub fn sample_pedicel(
         + (obs.abscission_uv[1] - obs.calyx_uv[1]).powi(2))
     .sqrt()
     .max(1.0);
-    let kp_dir = params.keypoint_sigma_px * std::f64::consts::SQRT_2 / length_px;
+    let spread = KeypointSpread::prior(obs, params);
+    let kp_dir = spread.perp_var_px2.sqrt() / length_px;
     let direction_std_deg = ((sa * sa + sc * sc).sqrt() / length_m).atan().hypot(kp_dir).to_degrees();
-    let kp_pos = params.keypoint_sigma_px * cut_point.z / camera.fx.min(camera.fy);
+    let kp_pos = spread.pos_var_px2.sqrt() * cut_point.z / camera.fx.min(camera.fy);
     let position_std_m = ((sa * sa + sc * sc) / 4.0 + kp_pos * kp_pos).sqrt();
     let support_px = a.count + c.count;
     let unreliable = reliability(params, direction_std_deg, position_std_m, support_px, Vec::new());
@@ -131,6 +132,7 @@ pub fn sample_pedicel(
         support_px,
         unreliable,
         method: METHOD_SAMPLE,
+        refined_uv: [None; 4],
         diagnostics: FusionDiagnostics::default(),
     })
 }
@@ -152,6 +154,7 @@ mod tests {
             calyx_uv: [100.0, 80.0],
             fruit_center_uv: Some([100.0, 120.0]),
             scores: [0.9; 4],
+            sigma_px: None,
             bbox: BBox { x1: 60.0, y1: 55.0, x2: 140.0, y2: 160.0 },
             mask: None,
         }

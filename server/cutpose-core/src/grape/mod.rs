@@ -394,8 +394,6 @@ fn base_target(det: &Detection, reason: Option<String>) -> Target {
         reason,
         extra: Map::new(),
         track_id: None,
-        fruit: None,
-        grasp_pose: None,
     }
 }
 

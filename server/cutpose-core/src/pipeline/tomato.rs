@@ -12,7 +12,7 @@ use ndarray::Array4;
 use super::detect::input_name;
 use super::{DetectorRun, PipelineError, Timings, detect_batch};
 use crate::boxes::NmsParams;
-use crate::decode::{Object, decode_simcc};
+use crate::decode::{Object, SimccKeypoint, decode_simcc};
 use crate::engine::{Engine, Tensor};
 use crate::formats::{ModelFormat, ModelSpec, Preprocessing};
 use crate::frame::Frame;
@@ -24,8 +24,18 @@ use crate::target::{Keypoint, Target};
 /// The four keypoints P1 uses, by role.
 pub const KEYPOINT_ROLES: [&str; 4] = ["branch_point", "abscission", "calyx", "fruit_center"];
 
-/// Keypoints `(u, v, score)` of one object, image pixels, in model order.
-type ObjectKeypoints = Vec<(f64, f64, f64)>;
+/// Keypoints of one object, image pixels, in model order.
+type ObjectKeypoints = Vec<ImageKeypoint>;
+
+/// One keypoint in image pixels: position, score, and the model's spread when it has one
+/// (SimCC).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ImageKeypoint {
+    u: f64,
+    v: f64,
+    score: f64,
+    sigma_px: Option<[f64; 2]>,
+}
 
 /// The models of one P1 run.
 #[derive(Debug, Clone, Copy)]
@@ -124,7 +134,19 @@ pub fn run_tomato_batch(
 
     // Keypoints per object: (u, v, score) in image pixels, in model order.
     let keypoints: Vec<Vec<ObjectKeypoints>> = match models.keypoints {
-        None => objects.iter().map(|objs| objs.iter().map(|o| o.keypoints.clone()).collect()).collect(),
+        None => objects
+            .iter()
+            .map(|objs| {
+                objs.iter()
+                    .map(|o| {
+                        o.keypoints
+                            .iter()
+                            .map(|&(u, v, score)| ImageKeypoint { u, v, score, sigma_px: None })
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect(),
         Some(kp_spec) => run_keypoints(&images, &objects, kp_spec, params.crop_padding, engine, timings)?,
     };
     let kp_names: Vec<String> =
@@ -215,7 +237,7 @@ fn run_keypoints(
                 kps.iter()
                     .map(|k| {
                         let (u, v) = crop.to_image(k.x, k.y, in_w, in_h);
-                        (u, v, k.score)
+                        ImageKeypoint { u, v, score: k.score, sigma_px: crop_sigma(crop, k, in_w, in_h) }
                     })
                     .collect(),
             );
@@ -225,12 +247,29 @@ fn run_keypoints(
     Ok(objects.iter().map(|objs| objs.iter().map(|_| flat.next().unwrap_or_default()).collect()).collect())
 }
 
+/// A SimCC keypoint's spread carried from crop input pixels to image pixels through the
+/// crop's local scale (per axis: the crop maps axes to axes).
+fn crop_sigma(crop: &Crop, k: &SimccKeypoint, in_w: usize, in_h: usize) -> Option<[f64; 2]> {
+    let (u0, v0) = crop.to_image(k.x, k.y, in_w, in_h);
+    let (u1, v1) = crop.to_image(k.x + 1.0, k.y, in_w, in_h);
+    let (u2, v2) = crop.to_image(k.x, k.y + 1.0, in_w, in_h);
+    let su = (k.sigma[0] * (u1 - u0)).hypot(k.sigma[1] * (u2 - u0));
+    let sv = (k.sigma[0] * (v1 - v0)).hypot(k.sigma[1] * (v2 - v0));
+    (su.is_finite() && sv.is_finite()).then_some([su, sv])
+}
+
+/// The fusion's per-keypoint sigmas (branch, abscission, calyx, fruit centre) when the
+/// model gave the pedicel's two; a missing one falls back to the configured sigma.
+fn sigma_of(sigmas: [Option<[f64; 2]>; 4]) -> Option<[[f64; 2]; 4]> {
+    (sigmas[1].is_some() && sigmas[2].is_some()).then(|| sigmas.map(|s| s.unwrap_or([f64::NAN; 2])))
+}
+
 /// One target: keypoints, their 3D positions and the cut pose, or the reason there is none.
 fn build_target(
     frame: &Frame,
     det_spec: &ModelSpec,
     object: &Object,
-    kps: &[(f64, f64, f64)],
+    kps: &[ImageKeypoint],
     names: &[String],
     roles: &[usize; 4],
     params: &TomatoParams,
@@ -244,19 +283,19 @@ fn build_target(
         keypoints: kps
             .iter()
             .enumerate()
-            .map(|(i, &(u, v, s))| Keypoint {
+            .map(|(i, k)| Keypoint {
                 name: names.get(i).cloned().unwrap_or_else(|| format!("kp{i}")),
-                uv: [u, v],
-                score: s,
+                uv: [k.u, k.v],
+                score: k.score,
                 xyz: None,
+                sigma_px: k.sigma_px,
+                refined_uv: None,
             })
             .collect(),
         cut_pose: None,
         reason: None,
         extra: serde_json::Map::new(),
         track_id: None,
-        fruit: None,
-        grasp_pose: None,
     };
     if target.keypoints.iter().any(|k| !k.uv.iter().all(|c| c.is_finite())) {
         target.keypoints.iter_mut().for_each(|k| k.uv = k.uv.map(|c| if c.is_finite() { c } else { 0.0 }));
@@ -303,6 +342,7 @@ fn build_target(
         calyx_uv: target.keypoints[ic].uv,
         fruit_center_uv: usable(ifruit),
         scores: [ib, ia, ic, ifruit].map(|i| kp(i).map_or(0.0, |k| k.score)),
+        sigma_px: sigma_of([ib, ia, ic, ifruit].map(|i| kp(i).and_then(|k| k.sigma_px))),
         bbox: d.bbox,
         mask,
     };
@@ -322,6 +362,13 @@ fn build_target(
     ] {
         if let (Some(k), Some(p)) = (target.keypoints.get_mut(i), p.filter(finite)) {
             k.xyz = Some([p.x, p.y, p.z]);
+        }
+    }
+    for (i, uv) in [ib, ia, ic, ifruit].into_iter().zip(fused.refined_uv) {
+        if let (Some(k), Some(uv)) =
+            (target.keypoints.get_mut(i), uv.filter(|p| p.iter().all(|c| c.is_finite())))
+        {
+            k.refined_uv = Some(uv);
         }
     }
     if let Some(sphere) =

@@ -1,4 +1,4 @@
 //! Helpers shared by the integration tests.
 
-pub mod apple_scene;
+pub mod accuracy;
 pub mod scene;

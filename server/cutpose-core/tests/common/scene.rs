@@ -81,11 +81,38 @@ impl DepthNoise {
     }
 }
 
+/// The 2D keypoint model's errors: Gaussian per keypoint and axis, plus gross errors (a
+/// keypoint a uniform 10–30 px away in a uniform direction). The observation reports the
+/// Gaussian sigma as the keypoints' `sigma_px` (a model does not know its gross errors).
 #[derive(Debug, Clone, Copy)]
-pub struct Capsule {
-    pub from: Vector3<f64>,
-    pub to: Vector3<f64>,
-    pub radius_m: f64,
+pub struct KeypointNoise {
+    /// One-sigma error per axis, pixels.
+    pub sigma_px: f64,
+    /// Probability that a keypoint is grossly wrong.
+    pub gross_prob: f64,
+    /// Range of a gross error's distance, pixels.
+    pub gross_px: [f64; 2],
+    /// The sigma the observation reports (`sigma_px`), pixels.
+    pub reported_sigma_px: f64,
+}
+
+impl KeypointNoise {
+    /// σ per axis plus 5 % gross errors 10–30 px off (issue 13's model).
+    pub fn with_gross(sigma_px: f64) -> Self {
+        Self { sigma_px, gross_prob: 0.05, gross_px: [10.0, 30.0], reported_sigma_px: sigma_px }
+    }
+
+    /// Exact keypoints that claim `reported_sigma_px` (what a model's spread would say).
+    pub fn exact(reported_sigma_px: f64) -> Self {
+        Self { sigma_px: 0.0, gross_prob: 0.0, gross_px: [0.0, 0.0], reported_sigma_px }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Capsule {
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+    radius_m: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -108,12 +135,12 @@ pub struct Scene {
     across: Vec<f32>,
 }
 
-pub fn uniform(rng: &mut Pcg64, lo: f64, hi: f64) -> f64 {
+fn uniform(rng: &mut Pcg64, lo: f64, hi: f64) -> f64 {
     lo + (hi - lo) * rng.random::<f64>()
 }
 
 /// A unit vector perpendicular to `v`, at a random angle about it.
-pub fn random_perpendicular(rng: &mut Pcg64, v: &Vector3<f64>) -> Vector3<f64> {
+fn random_perpendicular(rng: &mut Pcg64, v: &Vector3<f64>) -> Vector3<f64> {
     let helper = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     let a = v.cross(&helper).normalize();
     let b = v.cross(&a);
@@ -122,13 +149,13 @@ pub fn random_perpendicular(rng: &mut Pcg64, v: &Vector3<f64>) -> Vector3<f64> {
 }
 
 /// `v` tilted by an angle drawn from `[lo_deg, hi_deg]` towards a random perpendicular.
-pub fn tilt(rng: &mut Pcg64, v: &Vector3<f64>, lo_deg: f64, hi_deg: f64) -> Vector3<f64> {
+fn tilt(rng: &mut Pcg64, v: &Vector3<f64>, lo_deg: f64, hi_deg: f64) -> Vector3<f64> {
     let angle_deg = uniform(rng, lo_deg, hi_deg);
     let axis = Unit::new_normalize(v.cross(&random_perpendicular(rng, v)));
     Rotation3::from_axis_angle(&axis, angle_deg.to_radians()) * v
 }
 
-pub fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     let ab = b - a;
     let s = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
     (a + ab * s - p).norm()
@@ -138,18 +165,18 @@ pub fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) ->
 // suite runs in debug builds, where nalgebra's generic operators cost ~100× their release
 // time and the renderer would dominate the test.
 
-pub type V3 = [f64; 3];
+type V3 = [f64; 3];
 
-pub fn dot(a: &V3, b: &V3) -> f64 {
+fn dot(a: &V3, b: &V3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-pub fn v3(v: &Vector3<f64>) -> V3 {
+fn v3(v: &Vector3<f64>) -> V3 {
     [v.x, v.y, v.z]
 }
 
 /// Near intersection `t` (point = `t · ray`) of a ray from the origin with a sphere.
-pub fn hit_sphere(ray: &V3, ray_sq: f64, center: &V3, radius: f64) -> Option<f64> {
+fn hit_sphere(ray: &V3, ray_sq: f64, center: &V3, radius: f64) -> Option<f64> {
     let b = dot(ray, center);
     let disc = b * b - ray_sq * (dot(center, center) - radius * radius);
     (disc >= 0.0).then(|| (b - disc.sqrt()) / ray_sq).filter(|t| *t > 0.0)
@@ -157,7 +184,7 @@ pub fn hit_sphere(ray: &V3, ray_sq: f64, center: &V3, radius: f64) -> Option<f64
 
 /// A capsule prepared for ray casting: cylinder body plus hemispherical ends.
 #[derive(Debug, Clone, Copy)]
-pub struct Caster {
+struct Caster {
     from: V3,
     to: V3,
     /// Unit axis.
@@ -170,7 +197,7 @@ pub struct Caster {
 }
 
 impl Caster {
-    pub fn new(c: &Capsule) -> Self {
+    fn new(c: &Capsule) -> Self {
         let (from, to) = (v3(&c.from), v3(&c.to));
         let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
         let length = dot(&d, &d).sqrt();
@@ -182,7 +209,7 @@ impl Caster {
     }
 
     /// Smallest positive `t` with `t · ray` on the capsule.
-    pub fn hit(&self, ray: &V3, ray_sq: f64) -> Option<f64> {
+    fn hit(&self, ray: &V3, ray_sq: f64) -> Option<f64> {
         let r_along = dot(ray, &self.axis);
         let r_perp = [
             ray[0] - self.axis[0] * r_along,
@@ -212,7 +239,7 @@ impl Caster {
 
 /// Pixel box `[u0, v0, u1, v1]` that holds the projection of a sphere: the projections of
 /// its bounding cube's corners (plus a pixel), since the sphere lies inside the cube.
-pub fn sphere_box(camera: &CameraIntrinsics, center: &Vector3<f64>, radius: f64) -> [f64; 4] {
+fn sphere_box(camera: &CameraIntrinsics, center: &Vector3<f64>, radius: f64) -> [f64; 4] {
     let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
     for corner in 0..8 {
         let sign = |bit: i32| if corner & bit == 0 { -radius } else { radius };
@@ -223,11 +250,11 @@ pub fn sphere_box(camera: &CameraIntrinsics, center: &Vector3<f64>, radius: f64)
     b
 }
 
-pub fn union(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+fn union(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     [a[0].min(b[0]), a[1].min(b[1]), a[2].max(b[2]), a[3].max(b[3])]
 }
 
-pub fn in_box(b: &[f64; 4], u: f64, v: f64) -> bool {
+fn in_box(b: &[f64; 4], u: f64, v: f64) -> bool {
     u >= b[0] && u <= b[2] && v >= b[1] && v <= b[3]
 }
 
@@ -363,87 +390,6 @@ impl Scene {
             }
         }
 
-        let Edges { edge, near_edge, across } = Edges::of(&clean, roi);
-
-        // The detector box: the visible fruit and pedicel, and both keypoints.
-        let (mut bx, mut by) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
-        for v in roi[1]..=roi[3] {
-            for u in roi[0]..=roi[2] {
-                if matches!(id[v * WIDTH + u], 1 | 2) {
-                    bx = [bx[0].min(u as f64), bx[1].max(u as f64)];
-                    by = [by[0].min(v as f64), by[1].max(v as f64)];
-                }
-            }
-        }
-        let uv = |p: &Vector3<f64>| {
-            let (u, v) = camera.project(&Point3::from(*p)).unwrap_or((0.0, 0.0));
-            [u, v]
-        };
-        for p in [uv(&calyx), uv(&abscission)] {
-            bx = [bx[0].min(p[0] - 2.0), bx[1].max(p[0] + 2.0)];
-            by = [by[0].min(p[1] - 2.0), by[1].max(p[1] + 2.0)];
-        }
-        let obs = PedicelObservation {
-            branch_uv: Some(uv(&branch_point)),
-            abscission_uv: uv(&abscission),
-            calyx_uv: uv(&calyx),
-            fruit_center_uv: Some(uv(&fruit)),
-            scores: [0.9; 4],
-            bbox: BBox { x1: bx[0] as f32, y1: by[0] as f32, x2: bx[1] as f32, y2: by[1] as f32 },
-            mask: None,
-        };
-        let truth = Truth {
-            branch: Point3::from(branch_point),
-            abscission: Point3::from(abscission),
-            calyx: Point3::from(calyx),
-            fruit_center: Point3::from(fruit),
-            fruit_radius_m: radius,
-            direction,
-            cut_point: Point3::from((calyx + abscission) * 0.5),
-            calyx_hidden: hidden,
-            pedicel_radius_m: pedicel_radius,
-            pedicel_length_m: pedicel_length,
-        };
-        Self { camera, truth, obs, roi, clean, edge, near_edge, across }
-    }
-
-    /// The depth image under `noise`, seeded.
-    pub fn depth(&self, noise: &DepthNoise, seed: u64) -> DepthImage {
-        let edges =
-            Edges { edge: self.edge.clone(), near_edge: self.near_edge.clone(), across: self.across.clone() };
-        noisy_depth(&self.clean, self.roi, &edges, noise, seed)
-    }
-
-    /// Fraction of the detector box's pixels that are holes in `depth`.
-    pub fn box_hole_fraction(&self, depth: &DepthImage) -> f64 {
-        let b = self.obs.bbox;
-        let (mut holes, mut all) = (0usize, 0usize);
-        for v in b.y1.max(0.0) as i64..=b.y2 as i64 {
-            for u in b.x1.max(0.0) as i64..=b.x2 as i64 {
-                all += 1;
-                if depth.get(u, v).is_none() {
-                    holes += 1;
-                }
-            }
-        }
-        holes as f64 / all.max(1) as f64
-    }
-}
-
-/// Depth discontinuities of a clean depth image over `roi` (`[u0, v0, u1, v1]`, inclusive):
-/// where holes and mixed pixels cluster.
-pub struct Edges {
-    /// A 4-neighbour more than 1 cm away.
-    pub edge: Vec<bool>,
-    /// Within two pixels of an edge.
-    pub near_edge: Vec<bool>,
-    /// For each edge pixel, the depth across the discontinuity.
-    pub across: Vec<f32>,
-}
-
-impl Edges {
-    /// The edges of `clean` (a `WIDTH × HEIGHT` image) inside `roi`.
-    pub fn of(clean: &[f32], roi: [usize; 4]) -> Self {
         // Discontinuities: a 4-neighbour more than 1 cm away.
         let mut edge = vec![false; WIDTH * HEIGHT];
         let mut across = vec![0.0f32; WIDTH * HEIGHT];
@@ -482,44 +428,119 @@ impl Edges {
                 }
             }
         }
-        Self { edge, near_edge, across }
-    }
-}
 
-/// `clean` (a `WIDTH × HEIGHT` image) under `noise` inside `roi`, seeded.
-pub fn noisy_depth(
-    clean: &[f32],
-    roi: [usize; 4],
-    edges: &Edges,
-    noise: &DepthNoise,
-    seed: u64,
-) -> DepthImage {
-    let mut rng = Pcg64::seed_from_u64(seed);
-    let mut depth = clean.to_vec();
-    for v in roi[1]..=roi[3] {
-        for u in roi[0]..=roi[2] {
-            let k = v * WIDTH + u;
-            let mut z = f64::from(depth[k]);
-            let hole_prob = if edges.edge[k] {
-                noise.hole_edge_prob
-            } else if edges.near_edge[k] {
-                noise.hole_near_edge_prob
+        // The detector box: the visible fruit and pedicel, and both keypoints.
+        let (mut bx, mut by) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
+        for v in roi[1]..=roi[3] {
+            for u in roi[0]..=roi[2] {
+                if matches!(id[v * WIDTH + u], 1 | 2) {
+                    bx = [bx[0].min(u as f64), bx[1].max(u as f64)];
+                    by = [by[0].min(v as f64), by[1].max(v as f64)];
+                }
+            }
+        }
+        let uv = |p: &Vector3<f64>| {
+            let (u, v) = camera.project(&Point3::from(*p)).unwrap_or((0.0, 0.0));
+            [u, v]
+        };
+        for p in [uv(&calyx), uv(&abscission)] {
+            bx = [bx[0].min(p[0] - 2.0), bx[1].max(p[0] + 2.0)];
+            by = [by[0].min(p[1] - 2.0), by[1].max(p[1] + 2.0)];
+        }
+        let obs = PedicelObservation {
+            branch_uv: Some(uv(&branch_point)),
+            abscission_uv: uv(&abscission),
+            calyx_uv: uv(&calyx),
+            fruit_center_uv: Some(uv(&fruit)),
+            scores: [0.9; 4],
+            sigma_px: None,
+            bbox: BBox { x1: bx[0] as f32, y1: by[0] as f32, x2: bx[1] as f32, y2: by[1] as f32 },
+            mask: None,
+        };
+        let truth = Truth {
+            branch: Point3::from(branch_point),
+            abscission: Point3::from(abscission),
+            calyx: Point3::from(calyx),
+            fruit_center: Point3::from(fruit),
+            fruit_radius_m: radius,
+            direction,
+            cut_point: Point3::from((calyx + abscission) * 0.5),
+            calyx_hidden: hidden,
+            pedicel_radius_m: pedicel_radius,
+            pedicel_length_m: pedicel_length,
+        };
+        Self { camera, truth, obs, roi, clean, edge, near_edge, across }
+    }
+
+    /// The depth image under `noise`, seeded.
+    pub fn depth(&self, noise: &DepthNoise, seed: u64) -> DepthImage {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut depth = self.clean.clone();
+        for v in self.roi[1]..=self.roi[3] {
+            for u in self.roi[0]..=self.roi[2] {
+                let k = v * WIDTH + u;
+                let mut z = f64::from(depth[k]);
+                let hole_prob = if self.edge[k] {
+                    noise.hole_edge_prob
+                } else if self.near_edge[k] {
+                    noise.hole_near_edge_prob
+                } else {
+                    noise.hole_base_prob
+                };
+                if rng.random::<f64>() < hole_prob {
+                    depth[k] = 0.0;
+                    continue;
+                }
+                if self.edge[k] && rng.random::<f64>() < noise.flying_prob {
+                    z += rng.random::<f64>() * (f64::from(self.across[k]) - z);
+                }
+                if noise.sigma_frac > 0.0 {
+                    let g: f64 = StandardNormal.sample(&mut rng);
+                    z *= 1.0 + noise.sigma_frac * g;
+                }
+                depth[k] = z as f32;
+            }
+        }
+        DepthImage::from_metres(WIDTH, HEIGHT, depth).expect("size")
+    }
+
+    /// The observation with every keypoint perturbed by `noise`, seeded; its `sigma_px`
+    /// says `noise.reported_sigma_px`. Keypoints stay inside the image.
+    pub fn noisy_obs(&self, noise: &KeypointNoise, seed: u64) -> PedicelObservation {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut perturb = |uv: [f64; 2]| {
+            let (du, dv) = if rng.random::<f64>() < noise.gross_prob {
+                let r = uniform(&mut rng, noise.gross_px[0], noise.gross_px[1]);
+                let a = uniform(&mut rng, 0.0, std::f64::consts::TAU);
+                (r * a.cos(), r * a.sin())
             } else {
-                noise.hole_base_prob
+                let (gu, gv): (f64, f64) = (StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng));
+                (noise.sigma_px * gu, noise.sigma_px * gv)
             };
-            if rng.random::<f64>() < hole_prob {
-                depth[k] = 0.0;
-                continue;
-            }
-            if edges.edge[k] && rng.random::<f64>() < noise.flying_prob {
-                z += rng.random::<f64>() * (f64::from(edges.across[k]) - z);
-            }
-            if noise.sigma_frac > 0.0 {
-                let g: f64 = StandardNormal.sample(&mut rng);
-                z *= 1.0 + noise.sigma_frac * g;
-            }
-            depth[k] = z as f32;
+            [(uv[0] + du).clamp(0.0, (WIDTH - 1) as f64), (uv[1] + dv).clamp(0.0, (HEIGHT - 1) as f64)]
+        };
+        PedicelObservation {
+            branch_uv: self.obs.branch_uv.map(&mut perturb),
+            abscission_uv: perturb(self.obs.abscission_uv),
+            calyx_uv: perturb(self.obs.calyx_uv),
+            fruit_center_uv: self.obs.fruit_center_uv.map(&mut perturb),
+            sigma_px: Some([[noise.reported_sigma_px; 2]; 4]),
+            ..self.obs.clone()
         }
     }
-    DepthImage::from_metres(WIDTH, HEIGHT, depth).expect("size")
+
+    /// Fraction of the detector box's pixels that are holes in `depth`.
+    pub fn box_hole_fraction(&self, depth: &DepthImage) -> f64 {
+        let b = self.obs.bbox;
+        let (mut holes, mut all) = (0usize, 0usize);
+        for v in b.y1.max(0.0) as i64..=b.y2 as i64 {
+            for u in b.x1.max(0.0) as i64..=b.x2 as i64 {
+                all += 1;
+                if depth.get(u, v).is_none() {
+                    holes += 1;
+                }
+            }
+        }
+        holes as f64 / all.max(1) as f64
+    }
 }

@@ -57,6 +57,7 @@ fn json_of(r: &pb::CutPoseResponse) -> Value {
                 "bbox": t.bbox,
                 "keypoints": t.keypoints.iter().map(|k| json!({
                     "name": k.name, "uv": k.uv, "score": k.score, "xyz": opt(&k.xyz),
+                    "sigma_px": opt(&k.sigma_px), "refined_uv": opt(&k.refined_uv),
                 })).collect::<Vec<_>>(),
                 "cut_pose": t.cut_pose.as_ref().map(|p| json!({
                     "position": p.position,
