@@ -557,6 +557,13 @@ SIMCC_KEYPOINTS = [((96.0, 40.0), 0.90), ((96.0, 70.0), 0.85), ((100.0, 100.0), 
 SIMCC_NEIGHBOURS = [(1, 0.5), (2, 0.25)]  # (bin offset, fraction of the peak), both sides
 SEMANTIC_CLASSES = [("background", (0, 0, 0)), ("grape", (128, 0, 128)), ("stem", (0, 255, 0)),
                     ("branch", (160, 82, 45))]
+# Apple (P3): one fruit box for the demo frame examples/apple/ (the apple's projection:
+# image box [272, 216, 368, 312] letterboxed 640×480 → 320×320), and a branch/leaf segmenter.
+APPLE_BOXES = [
+    ("A", 16, 10, 10, (160.0, 172.0, 50.0, 50.0), 0.90, "kept"),
+]
+APPLE_SEMANTIC_CLASSES = [("background", (90, 90, 90)), ("apple", (200, 30, 25)), ("branch", (120, 70, 30)),
+                          ("leaf", (40, 160, 40))]
 SEMANTIC_SIZE = (128, 128)
 SEMANTIC_POOL = 4
 
@@ -637,16 +644,16 @@ def build_planted_simcc(name: str, seed: int, h: int = 256, w: int = 192) -> onn
                     out_info("simcc_y", ["batch", k, ly.shape[2]])])
 
 
-def semantic_prototypes() -> np.ndarray:
+def semantic_prototypes(classes=SEMANTIC_CLASSES) -> np.ndarray:
     """Class colours in the normalised input space: (rgb − mean) / std, [C,3] float64."""
-    rgb = np.array([c for _, c in SEMANTIC_CLASSES], dtype=np.float64)
+    rgb = np.array([c for _, c in classes], dtype=np.float64)
     return (rgb - np.array(IMAGENET_MEAN)) / np.array(IMAGENET_STD)
 
 
-def build_planted_semantic(name: str, seed: int) -> onnx.ModelProto:
+def build_planted_semantic(name: str, seed: int, classes=SEMANTIC_CLASSES) -> onnx.ModelProto:
     """Nearest-colour classifier: logit_c = x·p_c − |p_c|²/2 (1×1 Conv), AveragePool 4×4."""
     h, w = SEMANTIC_SIZE
-    protos = semantic_prototypes()
+    protos = semantic_prototypes(classes)
     c = protos.shape[0]
     weight = protos.astype(np.float32).reshape(c, 3, 1, 1)
     bias = (-0.5 * (protos ** 2).sum(axis=1)).astype(np.float32)
@@ -735,11 +742,12 @@ def simcc_truth() -> dict:
     }
 
 
-def semantic_truth() -> dict:
-    protos = semantic_prototypes()
+def semantic_truth(file: str = "planted/grape-stem-semantic.onnx", classes=SEMANTIC_CLASSES) -> dict:
+    protos = semantic_prototypes(classes)
+    names = [n for n, _ in classes]
     h, w = SEMANTIC_SIZE
     return {
-        "file": "planted/grape-stem-semantic.onnx",
+        "file": file,
         "format": "semantic",
         "input": "input",
         "input_size": [h, w],
@@ -752,10 +760,10 @@ def semantic_truth() -> dict:
                       "then AveragePool 4x4 stride 4; argmax = nearest prototype colour",
         "classes": [{"id": i, "name": n, "rgb": list(rgb),
                      "prototype": [round(float(v), 9) for v in protos[i]]}
-                    for i, (n, rgb) in enumerate(SEMANTIC_CLASSES)],
+                    for i, (n, rgb) in enumerate(classes)],
         "example": {
-            "image": "128x128 RGB, quadrants of 64x64: top-left background, top-right grape, "
-                     "bottom-left stem, bottom-right branch",
+            "image": f"128x128 RGB, quadrants of 64x64: top-left {names[0]}, top-right {names[1]}, "
+                     f"bottom-left {names[2]}, bottom-right {names[3]}",
             "expected_argmax": "32x32, quadrants of 16x16: [[0, 1], [2, 3]]",
         },
     }
@@ -793,6 +801,10 @@ def committed_models():
                                       task="pose", keypoints=pose_keypoints())),
         ("planted/grape-stem-semantic.onnx",
          lambda: build_planted_semantic("planted-grape-stem-semantic", 205)),
+        ("planted/apple-yolov8.onnx",
+         lambda: build_planted_yolov8("planted-apple-yolov8", 206, ["apple"], APPLE_BOXES)),
+        ("planted/apple-branch-semantic.onnx",
+         lambda: build_planted_semantic("planted-apple-branch-semantic", 207, APPLE_SEMANTIC_CLASSES)),
     ]
 
 
@@ -809,6 +821,8 @@ def truth() -> dict:
                                           keypoints=pose_keypoints()),
             "pedicel-simcc": simcc_truth(),
             "grape-stem-semantic": semantic_truth(),
+            "apple-yolov8": detector_truth("planted/apple-yolov8.onnx", ["apple"], APPLE_BOXES),
+            "apple-branch-semantic": semantic_truth("planted/apple-branch-semantic.onnx", APPLE_SEMANTIC_CLASSES),
         },
     }
 
@@ -1180,7 +1194,7 @@ class SelfTest:
         t = json.loads((self.root / "planted/truth.json").read_text())
         self.expect(t == json.loads(json.dumps(truth())), "planted/truth.json differs from the generator's")
         ft = "tensor(float)"
-        for key in ("tomato-yolov8", "grape-yolov8", "tomato-pose"):
+        for key in ("tomato-yolov8", "grape-yolov8", "tomato-pose", "apple-yolov8"):
             e = t["models"][key]
             rel = e["file"]
             pose = e["format"] == "yolov8-pose"
@@ -1249,7 +1263,10 @@ class SelfTest:
               f"{[kp['xy'] for kp in e['keypoints']]} (crop px)")
 
         # semantic
-        e = t["models"]["grape-stem-semantic"]
+        for key in ("grape-stem-semantic", "apple-branch-semantic"):
+            self.planted_semantic(t["models"][key], ft)
+
+    def planted_semantic(self, e: dict, ft: str):
         rel = e["file"]
         size = self.header(rel, None)
         rgb = np.zeros((128, 128, 3), dtype=np.float64)

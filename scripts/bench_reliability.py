@@ -116,6 +116,15 @@ class Server:
                 return int(line.split()[1]) / 1024
         return float("nan")
 
+    def rss_split_mb(self) -> dict[str, float]:
+        """Anonymous (heap, arenas) and file-backed (code, mapped libraries) resident MB."""
+        out = {}
+        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+            key = line.split(":")[0]
+            if key in ("RssAnon", "RssFile"):
+                out[key] = round(int(line.split()[1]) / 1024, 1)
+        return out
+
     def fds(self) -> int:
         return len(os.listdir(f"/proc/{self.proc.pid}/fd"))
 
@@ -214,6 +223,7 @@ def soak(binary: str, total: int = 3000) -> dict:
     try:
         body = demo_body()
         samples = [(0, round(s.start_rss, 1))]
+        split_start = s.rss_split_mb()
         threads, statuses, ok_ms = load(s, body, 4, total=total)
         next_mark = 500
         while any(t.is_alive() for t in threads):
@@ -224,6 +234,7 @@ def soak(binary: str, total: int = 3000) -> dict:
             time.sleep(0.05)
         samples.append((sum(statuses.values()), round(s.rss_mb(), 1)))
         return {"requests": total, "clients": 4, "statuses": statuses, "rss_mb_by_requests": samples,
+                "rss_split_start_mb": split_start, "rss_split_end_mb": s.rss_split_mb(),
                 "ok_p50_ms": pct(ok_ms, 0.5)}
     finally:
         s.stop()
@@ -368,8 +379,7 @@ def sigterm(binary: str) -> dict:
     s = Server(binary, [])
     try:
         body = demo_body()
-        stop = threading.Event()
-        threads, statuses, _ = load(s, body, 8, stop=stop)
+        # The trickling upload takes its place first, then 8 clients load the server.
         trickler = socket.create_connection(("127.0.0.1", s.http_port))
         trickler.sendall(raw_post_head(1 << 20) + f"--{BOUNDARY}\r\n".encode())
 
@@ -382,6 +392,9 @@ def sigterm(binary: str) -> dict:
                 pass
 
         threading.Thread(target=trickle, daemon=True).start()
+        time.sleep(0.5)
+        stop = threading.Event()
+        threads, statuses, _ = load(s, body, 8, stop=stop)
         time.sleep(2)
         before = dict(statuses)
         t0 = time.time()
@@ -392,8 +405,8 @@ def sigterm(binary: str) -> dict:
         for t in threads:
             t.join(timeout=5)
         after = {k: statuses.get(k, 0) - before.get(k, 0) for k in statuses}
-        return {"clients": 8, "trickling_uploads": 1, "exit_status": code, "seconds_to_exit": exit_s,
-                "answers_after_sigterm": after}
+        return {"clients": 8, "trickling_uploads": 1, "grace_s": 10, "exit_status": code,
+                "seconds_to_exit": exit_s, "answers_after_sigterm (None: refused, listener closed)": after}
     finally:
         s.stop()
 

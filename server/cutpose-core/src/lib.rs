@@ -5,6 +5,7 @@
 //! with a fake engine and hand-computed values.
 //!
 //! # Layout
+//! - [`apple`] — apple pipeline P3: sphere Hough fruit model, grasp orientation, obstacle octree.
 //! - [`camera`] — pinhole intrinsics, deprojection (`x = (u − cx)·z/fx`).
 //! - [`depth`] — aligned depth images in metres and robust sampling at a pixel.
 //! - [`boxes`] — boxes, detections, IoU and per-class NMS.
@@ -24,6 +25,7 @@
 //! - `testing` — fake engine and fake models for tests (`cfg(test)` or the `testing`
 //!   feature; not part of the library's API).
 
+pub mod apple;
 pub mod boxes;
 pub mod camera;
 pub mod decode;

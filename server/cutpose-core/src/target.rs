@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::apple::FruitSphere;
 use crate::pose::CutPose;
 
 /// A keypoint in image pixels, with its 3D position when depth allowed it.
@@ -48,6 +49,22 @@ pub struct Target {
     /// Stable identity across the frames of a stream.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub track_id: Option<u64>,
+    /// P3 (apple): the fitted fruit sphere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fruit: Option<FruitSphere>,
+    /// P3 (apple): the grasp pose at the fruit's centre (`method: "sphere-hough"`;
+    /// `direction` is the approach axis).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_pose: Option<CutPose>,
+}
+
+impl Target {
+    /// The 3D point a tracker follows: the cut point, else the grasp point, in the camera
+    /// frame or (`in_base`) the base frame.
+    pub fn tracked_point(&self, in_base: bool) -> Option<[f64; 3]> {
+        let pose = self.cut_pose.as_ref().or(self.grasp_pose.as_ref())?;
+        if in_base { pose.position_base } else { Some(pose.position) }
+    }
 }
 
 /// Replaces non-finite values by `None`, so no NaN or infinity ever reaches a response.

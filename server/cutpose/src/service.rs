@@ -8,12 +8,14 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
+use cutpose_core::apple::{AppleParams, Obstacle};
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::engine::Engine;
 use cutpose_core::formats::{ModelSpec, TensorInfo};
 use cutpose_core::fusion::DepthFusion;
 use cutpose_core::grape::GrapeParams;
+use cutpose_core::pipeline::apple::{AppleRunParams, run_apple};
 use cutpose_core::pipeline::grape::run_grape;
 use cutpose_core::pipeline::tomato::{TomatoParams, run_tomato};
 use cutpose_core::pipeline::{
@@ -82,7 +84,7 @@ pub struct RequestOptions {
     pub detector: Option<String>,
     /// Use this keypoint model (or `yolov8-pose` detector) instead of the default.
     pub keypoints: Option<String>,
-    /// Use this segmenter (grape) instead of the default.
+    /// Use this segmenter (grape, apple) instead of the default.
     pub segmenter: Option<String>,
     /// Detection confidence threshold, `[0, 1]`.
     pub conf: Option<f32>,
@@ -98,6 +100,8 @@ pub struct RequestOptions {
     pub base_from_camera: Option<[[f64; 4]; 4]>,
     /// Layout of a raw (non-PNG) depth part.
     pub depth_raw: Option<RawDepth>,
+    /// Apple: the fruit radius range `[min, max]`, metres (default `[0.025, 0.06]`).
+    pub radius_range_m: Option<[f64; 2]>,
 }
 
 impl RequestOptions {
@@ -150,6 +154,10 @@ pub struct FrameRequest {
 pub struct CutPoseResponse {
     /// Every target found.
     pub targets: Vec<Target>,
+    /// Apple: obstacle boxes of branches and leaves (metres, camera frame; and base frame
+    /// with `base_from_camera`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obstacles: Option<Vec<Obstacle>>,
     /// Milliseconds per stage.
     pub timings_ms: BTreeMap<String, f64>,
     /// Which model played which role.
@@ -320,6 +328,7 @@ pub fn process_frame(
         .transpose()
         .map_err(|e| ServiceError::Invalid(e.to_string()))?;
     let kind = opts.pipeline.unwrap_or_default();
+    let apple = apple_params(kind, opts.radius_range_m)?;
     let models = catalog.resolve(kind, &opts.models())?;
 
     let mut timings = Timings::default();
@@ -345,6 +354,7 @@ pub fn process_frame(
         input::frame(rgb?, depth.transpose()?, camera)
     })?;
 
+    let mut obstacles = None;
     let targets = match models {
         PipelineModels::Tomato(tm) => {
             let mut params = TomatoParams::for_models(&tm);
@@ -360,14 +370,35 @@ pub fn process_frame(
             let nms = opts.nms_for(gm.detector);
             run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
         }
+        PipelineModels::Apple(am) => {
+            let params = AppleRunParams { nms: opts.nms_for(am.detector), apple, base_from_camera: base };
+            let out = run_apple(&frame, &am, &params, engine, &mut timings)?;
+            obstacles = Some(out.obstacles);
+            out.targets
+        }
     };
     timings.add("total", start.elapsed().as_secs_f64() * 1e3);
     Ok(CutPoseResponse {
         targets,
+        obstacles,
         timings_ms: timings.stages.iter().cloned().collect(),
         models: models.roles(),
         pipeline: kind,
         image_size: [frame.width(), frame.height()],
         stages: timings.stages,
     })
+}
+
+/// The apple constants with the request's radius range, checked; the option is refused for
+/// the other pipelines (it would be ignored).
+fn apple_params(kind: PipelineKind, radius_range_m: Option<[f64; 2]>) -> Result<AppleParams, ServiceError> {
+    match (kind, radius_range_m) {
+        (PipelineKind::Apple, Some([lo, hi])) => AppleParams::default()
+            .with_radius_range(lo, hi)
+            .map_err(|e| ServiceError::Invalid(format!("options.radius_range_m: {e}"))),
+        (_, Some(_)) => Err(ServiceError::Invalid(format!(
+            "options.radius_range_m applies to the apple pipeline only, not {kind}"
+        ))),
+        (_, None) => Ok(AppleParams::default()),
+    }
 }

@@ -55,7 +55,7 @@ use crate::camera::{CameraError, CameraIntrinsics};
 use crate::depth::{DepthImage, DepthSampling};
 
 pub use line::{LineFit, LineFitParams, fit_line_robust, keypoint_plane_normal};
-pub use sphere::{RayPrior, Sphere, SphereFit, SphereFitParams, fit_sphere_robust};
+pub use sphere::{RayPrior, Sphere, SphereFit, SphereFitParams, fit_sphere_algebraic, fit_sphere_robust};
 pub use stem::{FusedStem, StemFusionParams, fit_stem_points, fuse_stem};
 
 /// Which depth fusion lifts the keypoints (`depth_fusion = "sample" | "fit"`).

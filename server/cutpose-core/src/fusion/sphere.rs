@@ -373,6 +373,17 @@ fn accumulate(h: &mut [[f64; 4]; 4], g: &mut [f64; 4], j: &[f64; 4], w: f64, y: 
 }
 
 /// Least-squares fit of `|x|² − 2c·x + k = 0` to all points (about their centroid).
+/// The algebraic least-squares sphere of `points` (linear in `(c, r² − |c|²)`): no outlier
+/// rejection, exact on exact data; `None` for fewer than 4 points or a degenerate cloud.
+pub fn fit_sphere_algebraic(points: &[Point3<f64>]) -> Option<Sphere> {
+    if points.len() < 4 {
+        return None;
+    }
+    let pts: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let (c, r) = algebraic_fit(&pts)?;
+    Some(Sphere { center: Point3::from(c), radius_m: r })
+}
+
 fn algebraic_fit(pts: &[[f64; 3]]) -> Option<(Vector3<f64>, f64)> {
     let mut m = Vector3::zeros();
     for p in pts {

@@ -394,6 +394,8 @@ fn base_target(det: &Detection, reason: Option<String>) -> Target {
         reason,
         extra: Map::new(),
         track_id: None,
+        fruit: None,
+        grasp_pose: None,
     }
 }
 

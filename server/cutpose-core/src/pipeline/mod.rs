@@ -3,6 +3,7 @@
 //! Each stage is timed into [`Timings`] so the service can export per-stage histograms and a
 //! `Server-Timing` header without the pipelines knowing about either.
 
+pub mod apple;
 mod detect;
 pub mod grape;
 pub mod models;

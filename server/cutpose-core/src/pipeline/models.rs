@@ -13,6 +13,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use super::apple::{AppleClasses, AppleModels};
 use super::grape::GrapeModels;
 use super::tomato::TomatoModels;
 use crate::formats::{ModelFormat, ModelRole, ModelSpec};
@@ -27,17 +28,20 @@ pub enum PipelineKind {
     Tomato,
     /// P2: detector → ROI stem segmentation → cut point.
     Grape,
+    /// P3: fruit detector → sphere Hough → grasp pose; branch segmenter → obstacle octree.
+    Apple,
 }
 
 impl PipelineKind {
     /// Every pipeline, in the order help texts list them.
-    pub const ALL: [PipelineKind; 2] = [PipelineKind::Tomato, PipelineKind::Grape];
+    pub const ALL: [PipelineKind; 3] = [PipelineKind::Tomato, PipelineKind::Grape, PipelineKind::Apple];
 
     /// The name in options, manifests and responses.
     pub fn as_str(&self) -> &'static str {
         match self {
             PipelineKind::Tomato => "tomato",
             PipelineKind::Grape => "grape",
+            PipelineKind::Apple => "apple",
         }
     }
 
@@ -45,7 +49,7 @@ impl PipelineKind {
     pub fn slots(&self) -> &'static [Slot] {
         match self {
             PipelineKind::Tomato => &[Slot::Detector, Slot::Keypoints],
-            PipelineKind::Grape => &[Slot::Detector, Slot::Segmenter],
+            PipelineKind::Grape | PipelineKind::Apple => &[Slot::Detector, Slot::Segmenter],
         }
     }
 
@@ -191,6 +195,8 @@ pub enum PipelineModels<'a> {
     Tomato(TomatoModels<'a>),
     /// P2.
     Grape(GrapeModels<'a>),
+    /// P3.
+    Apple(AppleModels<'a>),
 }
 
 impl PipelineModels<'_> {
@@ -199,6 +205,7 @@ impl PipelineModels<'_> {
         match self {
             PipelineModels::Tomato(_) => PipelineKind::Tomato,
             PipelineModels::Grape(_) => PipelineKind::Grape,
+            PipelineModels::Apple(_) => PipelineKind::Apple,
         }
     }
 
@@ -219,6 +226,12 @@ impl PipelineModels<'_> {
                 put(Slot::Detector, m.detector);
                 put(Slot::Segmenter, m.segmenter);
             }
+            PipelineModels::Apple(m) => {
+                put(Slot::Detector, m.detector);
+                if let Some(s) = m.segmenter {
+                    put(Slot::Segmenter, s);
+                }
+            }
         }
         out
     }
@@ -228,6 +241,7 @@ impl PipelineModels<'_> {
         match self {
             PipelineModels::Tomato(m) => m.detector,
             PipelineModels::Grape(m) => m.detector,
+            PipelineModels::Apple(m) => m.detector,
         }
     }
 }
@@ -276,6 +290,7 @@ pub fn resolve_models<'a>(
     match kind {
         PipelineKind::Tomato => r.tomato(&choice).map(PipelineModels::Tomato),
         PipelineKind::Grape => r.grape(&choice).map(PipelineModels::Grape),
+        PipelineKind::Apple => r.apple(&choice).map(PipelineModels::Apple),
     }
 }
 
@@ -393,6 +408,26 @@ impl<'a> Resolver<'a> {
             return Err(self.wrong(Slot::Segmenter, seg, "a semantic segmenter (semantic)"));
         }
         Ok(GrapeModels { detector: det, segmenter: seg })
+    }
+
+    /// P3: a fruit detector or instance segmenter, and optionally a semantic segmenter with
+    /// a `branch` class (the obstacle map is made of it; `leaf` is optional).
+    fn apple(&self, choice: &ModelChoice) -> Result<AppleModels<'a>, ResolveError> {
+        let det = self.detector(
+            choice,
+            "a fruit detector or instance segmenter (yolov8, yolov5, yolo-end2end, yolov8-seg, yolov8-pose or rtmdet)",
+        )?;
+        let seg = self.lookup(Slot::Segmenter, choice.segmenter.as_deref())?;
+        if let Some(s) = seg
+            && (s.role != ModelRole::SemanticSegmenter || AppleClasses::from_spec(s).is_err())
+        {
+            return Err(self.wrong(
+                Slot::Segmenter,
+                s,
+                "a semantic segmenter (semantic) with a class named 'branch' ('leaf' optional)",
+            ));
+        }
+        Ok(AppleModels { detector: det, segmenter: seg })
     }
 }
 
@@ -542,6 +577,24 @@ mod tests {
             assert!(matches!(&err, ResolveError::WrongModel { slot: s, .. } if *s == slot), "{err}");
         }
         assert!(matches!(run(choice(None, Some("kpt"), None)), Err(ResolveError::UnusedSlot { .. })));
+    }
+
+    #[test]
+    fn apple_takes_a_detector_and_an_optional_segmenter_with_a_branch_class() {
+        let mut specs = repo();
+        let mut branch = spec("branch", ModelRole::SemanticSegmenter, ModelFormat::Semantic);
+        branch.class_names = vec!["background".into(), "branch".into(), "leaf".into()];
+        specs.insert("branch".into(), branch);
+        let run = |defaults: ModelChoice| {
+            resolve_models(PipelineKind::Apple, &specs, Some(&defaults), &ModelChoice::default())
+        };
+        let ok = run(choice(Some("seg"), None, Some("branch"))).expect("instance segmenter + branch");
+        assert_eq!(ok.roles().get("segmenter").map(String::as_str), Some("branch"));
+        assert!(run(choice(Some("det"), None, None)).is_ok(), "the segmenter is optional");
+        // `stem` has only the class `tomato`: no branch, refused naming the model and the need.
+        let err = run(choice(Some("det"), None, Some("stem"))).expect_err("no branch class");
+        assert!(err.to_string().contains("'stem'") && err.to_string().contains("'branch'"), "{err}");
+        assert!(matches!(run(choice(Some("det"), Some("kpt"), None)), Err(ResolveError::UnusedSlot { .. })));
     }
 
     #[test]

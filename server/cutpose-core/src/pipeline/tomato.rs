@@ -296,6 +296,8 @@ fn build_target(
         reason: None,
         extra: serde_json::Map::new(),
         track_id: None,
+        fruit: None,
+        grasp_pose: None,
     };
     if target.keypoints.iter().any(|k| !k.uv.iter().all(|c| c.is_finite())) {
         target.keypoints.iter_mut().for_each(|k| k.uv = k.uv.map(|c| if c.is_finite() { c } else { 0.0 }));

@@ -109,10 +109,10 @@ impl KeypointNoise {
 }
 
 #[derive(Debug, Clone, Copy)]
-struct Capsule {
-    from: Vector3<f64>,
-    to: Vector3<f64>,
-    radius_m: f64,
+pub struct Capsule {
+    pub from: Vector3<f64>,
+    pub to: Vector3<f64>,
+    pub radius_m: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -135,12 +135,12 @@ pub struct Scene {
     across: Vec<f32>,
 }
 
-fn uniform(rng: &mut Pcg64, lo: f64, hi: f64) -> f64 {
+pub fn uniform(rng: &mut Pcg64, lo: f64, hi: f64) -> f64 {
     lo + (hi - lo) * rng.random::<f64>()
 }
 
 /// A unit vector perpendicular to `v`, at a random angle about it.
-fn random_perpendicular(rng: &mut Pcg64, v: &Vector3<f64>) -> Vector3<f64> {
+pub fn random_perpendicular(rng: &mut Pcg64, v: &Vector3<f64>) -> Vector3<f64> {
     let helper = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     let a = v.cross(&helper).normalize();
     let b = v.cross(&a);
@@ -149,13 +149,13 @@ fn random_perpendicular(rng: &mut Pcg64, v: &Vector3<f64>) -> Vector3<f64> {
 }
 
 /// `v` tilted by an angle drawn from `[lo_deg, hi_deg]` towards a random perpendicular.
-fn tilt(rng: &mut Pcg64, v: &Vector3<f64>, lo_deg: f64, hi_deg: f64) -> Vector3<f64> {
+pub fn tilt(rng: &mut Pcg64, v: &Vector3<f64>, lo_deg: f64, hi_deg: f64) -> Vector3<f64> {
     let angle_deg = uniform(rng, lo_deg, hi_deg);
     let axis = Unit::new_normalize(v.cross(&random_perpendicular(rng, v)));
     Rotation3::from_axis_angle(&axis, angle_deg.to_radians()) * v
 }
 
-fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+pub fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     let ab = b - a;
     let s = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
     (a + ab * s - p).norm()
@@ -165,18 +165,18 @@ fn segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64
 // suite runs in debug builds, where nalgebra's generic operators cost ~100× their release
 // time and the renderer would dominate the test.
 
-type V3 = [f64; 3];
+pub type V3 = [f64; 3];
 
-fn dot(a: &V3, b: &V3) -> f64 {
+pub fn dot(a: &V3, b: &V3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
-fn v3(v: &Vector3<f64>) -> V3 {
+pub fn v3(v: &Vector3<f64>) -> V3 {
     [v.x, v.y, v.z]
 }
 
 /// Near intersection `t` (point = `t · ray`) of a ray from the origin with a sphere.
-fn hit_sphere(ray: &V3, ray_sq: f64, center: &V3, radius: f64) -> Option<f64> {
+pub fn hit_sphere(ray: &V3, ray_sq: f64, center: &V3, radius: f64) -> Option<f64> {
     let b = dot(ray, center);
     let disc = b * b - ray_sq * (dot(center, center) - radius * radius);
     (disc >= 0.0).then(|| (b - disc.sqrt()) / ray_sq).filter(|t| *t > 0.0)
@@ -184,7 +184,7 @@ fn hit_sphere(ray: &V3, ray_sq: f64, center: &V3, radius: f64) -> Option<f64> {
 
 /// A capsule prepared for ray casting: cylinder body plus hemispherical ends.
 #[derive(Debug, Clone, Copy)]
-struct Caster {
+pub struct Caster {
     from: V3,
     to: V3,
     /// Unit axis.
@@ -197,7 +197,7 @@ struct Caster {
 }
 
 impl Caster {
-    fn new(c: &Capsule) -> Self {
+    pub fn new(c: &Capsule) -> Self {
         let (from, to) = (v3(&c.from), v3(&c.to));
         let d = [to[0] - from[0], to[1] - from[1], to[2] - from[2]];
         let length = dot(&d, &d).sqrt();
@@ -209,7 +209,7 @@ impl Caster {
     }
 
     /// Smallest positive `t` with `t · ray` on the capsule.
-    fn hit(&self, ray: &V3, ray_sq: f64) -> Option<f64> {
+    pub fn hit(&self, ray: &V3, ray_sq: f64) -> Option<f64> {
         let r_along = dot(ray, &self.axis);
         let r_perp = [
             ray[0] - self.axis[0] * r_along,
@@ -239,7 +239,7 @@ impl Caster {
 
 /// Pixel box `[u0, v0, u1, v1]` that holds the projection of a sphere: the projections of
 /// its bounding cube's corners (plus a pixel), since the sphere lies inside the cube.
-fn sphere_box(camera: &CameraIntrinsics, center: &Vector3<f64>, radius: f64) -> [f64; 4] {
+pub fn sphere_box(camera: &CameraIntrinsics, center: &Vector3<f64>, radius: f64) -> [f64; 4] {
     let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
     for corner in 0..8 {
         let sign = |bit: i32| if corner & bit == 0 { -radius } else { radius };
@@ -250,11 +250,11 @@ fn sphere_box(camera: &CameraIntrinsics, center: &Vector3<f64>, radius: f64) -> 
     b
 }
 
-fn union(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+pub fn union(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
     [a[0].min(b[0]), a[1].min(b[1]), a[2].max(b[2]), a[3].max(b[3])]
 }
 
-fn in_box(b: &[f64; 4], u: f64, v: f64) -> bool {
+pub fn in_box(b: &[f64; 4], u: f64, v: f64) -> bool {
     u >= b[0] && u <= b[2] && v >= b[1] && v <= b[3]
 }
 
@@ -390,44 +390,7 @@ impl Scene {
             }
         }
 
-        // Discontinuities: a 4-neighbour more than 1 cm away.
-        let mut edge = vec![false; WIDTH * HEIGHT];
-        let mut across = vec![0.0f32; WIDTH * HEIGHT];
-        for v in roi[1]..=roi[3] {
-            for u in roi[0]..=roi[2] {
-                let z = clean[v * WIDTH + u];
-                let mut best = 0.0f32;
-                for (du, dv) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
-                    let (x, y) = (u as i64 + du, v as i64 + dv);
-                    if x < 0 || y < 0 || x >= WIDTH as i64 || y >= HEIGHT as i64 {
-                        continue;
-                    }
-                    let other = clean[y as usize * WIDTH + x as usize];
-                    if other > 0.0 && (other - z).abs() > 0.01 && (other - z).abs() > (best - z).abs() {
-                        best = other;
-                    }
-                }
-                if best != 0.0 {
-                    edge[v * WIDTH + u] = true;
-                    across[v * WIDTH + u] = best;
-                }
-            }
-        }
-
-        // Two pixels around the discontinuities: holes cluster there too.
-        let mut near_edge = vec![false; WIDTH * HEIGHT];
-        for v in roi[1]..=roi[3] {
-            for u in roi[0]..=roi[2] {
-                if !edge[v * WIDTH + u] {
-                    continue;
-                }
-                for y in v.saturating_sub(2)..=(v + 2).min(HEIGHT - 1) {
-                    for x in u.saturating_sub(2)..=(u + 2).min(WIDTH - 1) {
-                        near_edge[y * WIDTH + x] = true;
-                    }
-                }
-            }
-        }
+        let Edges { edge, near_edge, across } = Edges::of(&clean, roi);
 
         // The detector box: the visible fruit and pedicel, and both keypoints.
         let (mut bx, mut by) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
@@ -474,34 +437,9 @@ impl Scene {
 
     /// The depth image under `noise`, seeded.
     pub fn depth(&self, noise: &DepthNoise, seed: u64) -> DepthImage {
-        let mut rng = Pcg64::seed_from_u64(seed);
-        let mut depth = self.clean.clone();
-        for v in self.roi[1]..=self.roi[3] {
-            for u in self.roi[0]..=self.roi[2] {
-                let k = v * WIDTH + u;
-                let mut z = f64::from(depth[k]);
-                let hole_prob = if self.edge[k] {
-                    noise.hole_edge_prob
-                } else if self.near_edge[k] {
-                    noise.hole_near_edge_prob
-                } else {
-                    noise.hole_base_prob
-                };
-                if rng.random::<f64>() < hole_prob {
-                    depth[k] = 0.0;
-                    continue;
-                }
-                if self.edge[k] && rng.random::<f64>() < noise.flying_prob {
-                    z += rng.random::<f64>() * (f64::from(self.across[k]) - z);
-                }
-                if noise.sigma_frac > 0.0 {
-                    let g: f64 = StandardNormal.sample(&mut rng);
-                    z *= 1.0 + noise.sigma_frac * g;
-                }
-                depth[k] = z as f32;
-            }
-        }
-        DepthImage::from_metres(WIDTH, HEIGHT, depth).expect("size")
+        let edges =
+            Edges { edge: self.edge.clone(), near_edge: self.near_edge.clone(), across: self.across.clone() };
+        noisy_depth(&self.clean, self.roi, &edges, noise, seed)
     }
 
     /// The observation with every keypoint perturbed by `noise`, seeded; its `sigma_px`
@@ -543,4 +481,98 @@ impl Scene {
         }
         holes as f64 / all.max(1) as f64
     }
+}
+
+/// Depth discontinuities of a clean depth image over `roi` (`[u0, v0, u1, v1]`, inclusive):
+/// where holes and mixed pixels cluster.
+pub struct Edges {
+    /// A 4-neighbour more than 1 cm away.
+    pub edge: Vec<bool>,
+    /// Within two pixels of an edge.
+    pub near_edge: Vec<bool>,
+    /// For each edge pixel, the depth across the discontinuity.
+    pub across: Vec<f32>,
+}
+
+impl Edges {
+    /// The edges of `clean` (a `WIDTH × HEIGHT` image) inside `roi`.
+    pub fn of(clean: &[f32], roi: [usize; 4]) -> Self {
+        // Discontinuities: a 4-neighbour more than 1 cm away.
+        let mut edge = vec![false; WIDTH * HEIGHT];
+        let mut across = vec![0.0f32; WIDTH * HEIGHT];
+        for v in roi[1]..=roi[3] {
+            for u in roi[0]..=roi[2] {
+                let z = clean[v * WIDTH + u];
+                let mut best = 0.0f32;
+                for (du, dv) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)] {
+                    let (x, y) = (u as i64 + du, v as i64 + dv);
+                    if x < 0 || y < 0 || x >= WIDTH as i64 || y >= HEIGHT as i64 {
+                        continue;
+                    }
+                    let other = clean[y as usize * WIDTH + x as usize];
+                    if other > 0.0 && (other - z).abs() > 0.01 && (other - z).abs() > (best - z).abs() {
+                        best = other;
+                    }
+                }
+                if best != 0.0 {
+                    edge[v * WIDTH + u] = true;
+                    across[v * WIDTH + u] = best;
+                }
+            }
+        }
+
+        // Two pixels around the discontinuities: holes cluster there too.
+        let mut near_edge = vec![false; WIDTH * HEIGHT];
+        for v in roi[1]..=roi[3] {
+            for u in roi[0]..=roi[2] {
+                if !edge[v * WIDTH + u] {
+                    continue;
+                }
+                for y in v.saturating_sub(2)..=(v + 2).min(HEIGHT - 1) {
+                    for x in u.saturating_sub(2)..=(u + 2).min(WIDTH - 1) {
+                        near_edge[y * WIDTH + x] = true;
+                    }
+                }
+            }
+        }
+        Self { edge, near_edge, across }
+    }
+}
+
+/// `clean` (a `WIDTH × HEIGHT` image) under `noise` inside `roi`, seeded.
+pub fn noisy_depth(
+    clean: &[f32],
+    roi: [usize; 4],
+    edges: &Edges,
+    noise: &DepthNoise,
+    seed: u64,
+) -> DepthImage {
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let mut depth = clean.to_vec();
+    for v in roi[1]..=roi[3] {
+        for u in roi[0]..=roi[2] {
+            let k = v * WIDTH + u;
+            let mut z = f64::from(depth[k]);
+            let hole_prob = if edges.edge[k] {
+                noise.hole_edge_prob
+            } else if edges.near_edge[k] {
+                noise.hole_near_edge_prob
+            } else {
+                noise.hole_base_prob
+            };
+            if rng.random::<f64>() < hole_prob {
+                depth[k] = 0.0;
+                continue;
+            }
+            if edges.edge[k] && rng.random::<f64>() < noise.flying_prob {
+                z += rng.random::<f64>() * (f64::from(edges.across[k]) - z);
+            }
+            if noise.sigma_frac > 0.0 {
+                let g: f64 = StandardNormal.sample(&mut rng);
+                z *= 1.0 + noise.sigma_frac * g;
+            }
+            depth[k] = z as f32;
+        }
+    }
+    DepthImage::from_metres(WIDTH, HEIGHT, depth).expect("size")
 }

@@ -2,6 +2,7 @@
 //! [`FrameRequest`] the HTTP adapter builds, so validation (and every error message) is the
 //! service's, whichever transport a frame came by.
 
+use cutpose_core::apple::{FruitSphere, Obstacle};
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::fusion::DepthFusion;
 use cutpose_core::pipeline::PipelineKind;
@@ -59,6 +60,16 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
         .depth_fusion
         .map(|d| d.parse::<DepthFusion>().map_err(|e| ServiceError::Invalid(format!("options.{e}"))))
         .transpose()?;
+    let radius_range_m = match o.radius_range_m.as_slice() {
+        [] => None,
+        [lo, hi] => Some([*lo, *hi]),
+        r => {
+            return Err(ServiceError::Invalid(format!(
+                "options.radius_range_m needs 2 values [min, max], got {}",
+                r.len()
+            )));
+        }
+    };
     Ok(RequestOptions {
         pipeline,
         detector: o.detector,
@@ -71,6 +82,7 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
         depth_fusion,
         base_from_camera,
         depth_raw,
+        radius_range_m,
     })
 }
 
@@ -170,6 +182,27 @@ pub fn target(t: &Target) -> pb::Target {
         extra: (!t.extra.is_empty()).then(|| prost_struct(&t.extra)),
         track_id: t.track_id,
         track: None,
+        fruit: t.fruit.as_ref().map(fruit),
+        grasp_pose: t.grasp_pose.as_ref().map(cut_pose),
+    }
+}
+
+fn fruit(f: &FruitSphere) -> pb::Fruit {
+    pb::Fruit {
+        center: f.center.to_vec(),
+        radius_m: f.radius_m,
+        points: u64::try_from(f.points).unwrap_or(u64::MAX),
+        center_base: f.center_base.map(|v| v.to_vec()).unwrap_or_default(),
+    }
+}
+
+fn obstacle(o: &Obstacle) -> pb::Obstacle {
+    pb::Obstacle {
+        min: o.min.to_vec(),
+        max: o.max.to_vec(),
+        points: u64::try_from(o.points).unwrap_or(u64::MAX),
+        min_base: o.min_base.map(|v| v.to_vec()).unwrap_or_default(),
+        max_base: o.max_base.map(|v| v.to_vec()).unwrap_or_default(),
     }
 }
 
@@ -181,6 +214,7 @@ pub fn response(r: &CutPoseResponse) -> pb::CutPoseResponse {
         models: r.models.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         pipeline: r.pipeline.to_string(),
         image_size: r.image_size.to_vec(),
+        obstacles: r.obstacles.iter().flatten().map(obstacle).collect(),
     }
 }
 

@@ -102,10 +102,7 @@ impl StreamTracker {
             .map(|t| Observation {
                 class_id: t.class_id,
                 bbox: t.bbox,
-                point: t.cut_pose.as_ref().and_then(|p| match tracked_in {
-                    TrackedIn::Camera => Some(p.position),
-                    TrackedIn::Base => p.position_base,
-                }),
+                point: t.tracked_point(tracked_in == TrackedIn::Base),
                 grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
             })
             .collect();

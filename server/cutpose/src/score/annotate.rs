@@ -5,7 +5,10 @@
 //! skeleton 0–1–2–3 (branch point – abscission – calyx – fruit centre); where a target
 //! has a cut pose and the frame a camera, the pedicel frame's axes projected from the cut
 //! point, [`AXIS_LENGTH_M`] long: X red, Y green (calyx → abscission), Z blue (the
-//! approach direction). Text needs a font ([`super::fonts`]); without one, labels are
+//! approach direction). Apple targets: the fitted fruit's outline (red), the approach
+//! as an arrow from 5 cm in front of the fruit to its surface (blue), and the frame's
+//! obstacle boxes (green; the image box of each 3D box's corners), seed 004's colours.
+//! Text needs a font ([`super::fonts`]); without one, labels are
 //! left out.
 //!
 //! When: during the run, from the frame already decoded for the pipeline, so nothing is
@@ -21,14 +24,15 @@ use std::path::{Path, PathBuf};
 
 use ab_glyph::PxScale;
 use anyhow::Context;
+use cutpose_core::apple::Obstacle;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::frame::Frame;
 use cutpose_core::pose::CutPose;
 use cutpose_core::target::Target;
 use image::{Rgb, RgbImage};
 use imageproc::drawing::{
-    draw_filled_circle_mut, draw_filled_rect_mut, draw_hollow_rect_mut, draw_line_segment_mut, draw_text_mut,
-    text_size,
+    draw_filled_circle_mut, draw_filled_rect_mut, draw_hollow_circle_mut, draw_hollow_rect_mut,
+    draw_line_segment_mut, draw_text_mut, text_size,
 };
 use imageproc::rect::Rect;
 use nalgebra::{Point3, Vector3};
@@ -126,14 +130,74 @@ fn label(image: &mut RgbImage, x: f64, y: f64, text: &str, background: Rgb<u8>, 
     draw_text_mut(image, Rgb([255, 255, 255]), x + pad, top + pad, scale, font, text);
 }
 
-/// `rgb` with `targets` drawn on it (module doc); the axes need `camera`.
-pub fn annotate(rgb: &RgbImage, camera: Option<&CameraIntrinsics>, targets: &[Target]) -> RgbImage {
+/// The image box `[x1, y1, x2, y2]` of a 3D box's eight corners; `None` when a corner is
+/// behind the camera.
+pub fn obstacle_px(o: &Obstacle, camera: &CameraIntrinsics) -> Option<[f64; 4]> {
+    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    for corner in 0..8 {
+        let pick = |k: usize| if corner & (1 << k) == 0 { o.min[k] } else { o.max[k] };
+        let p = Point3::new(pick(0), pick(1), pick(2));
+        if p.z <= 0.0 {
+            return None;
+        }
+        let (u, v) = camera.project(&p)?;
+        b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+    }
+    b.iter().all(|v| v.is_finite()).then_some(b)
+}
+
+/// Draws an apple target's fruit outline and approach arrow.
+fn draw_fruit(image: &mut RgbImage, t: &Target, camera: &CameraIntrinsics, line_px: u32) {
+    let (Some(fruit), Some(grasp)) = (&t.fruit, &t.grasp_pose) else { return };
+    let c = Point3::from(fruit.center);
+    let Some((u, v)) = camera.project(&c).filter(|(u, v)| u.is_finite() && v.is_finite()) else { return };
+    let r_px = camera.fx * fruit.radius_m / c.z.max(1e-6);
+    for k in 0..line_px {
+        let r = (r_px + f64::from(k)).round() as i32;
+        draw_hollow_circle_mut(image, (u.round() as i32, v.round() as i32), r.max(1), Rgb([255, 0, 0]));
+    }
+    let a = Vector3::from(grasp.direction);
+    let tip = c - a * fruit.radius_m;
+    let tail = c - a * (fruit.radius_m + 0.05);
+    if let (Some(p), Some(q)) = (camera.project(&tail), camera.project(&tip)) {
+        let blue = Rgb([0, 0, 255]);
+        thick_line(image, p, q, blue, line_px + 1);
+        // The head: two short strokes back from the tip at ±25°.
+        let (dx, dy) = (q.0 - p.0, q.1 - p.1);
+        let len = dx.hypot(dy);
+        if len > 1.0 {
+            let head = (8.0 * f64::from(line_px)).min(0.5 * len);
+            for s in [-1.0f64, 1.0] {
+                let ang = dy.atan2(dx) + std::f64::consts::PI - s * 25f64.to_radians();
+                thick_line(image, q, (q.0 + head * ang.cos(), q.1 + head * ang.sin()), blue, line_px + 1);
+            }
+        } else {
+            draw_filled_circle_mut(image, (q.0.round() as i32, q.1.round() as i32), 3 * line_px as i32, blue);
+        }
+    }
+}
+
+/// `rgb` with `targets` and `obstacles` drawn on it (module doc); axes, fruit and boxes
+/// need `camera`.
+pub fn annotate(
+    rgb: &RgbImage,
+    camera: Option<&CameraIntrinsics>,
+    targets: &[Target],
+    obstacles: &[Obstacle],
+) -> RgbImage {
     let mut image = rgb.clone();
     // Sizes follow the image so a 1280×720 frame looks like a 640×480 one.
     let unit = (f64::from(image.width().max(image.height())) / 640.0).max(0.5);
     let line_px = (2.0 * unit).round().max(1.0) as u32;
     let dot_px = (4.0 * unit).round().max(2.0) as i32;
     let text_px = (14.0 * unit) as f32;
+    if let Some(cam) = camera {
+        for o in obstacles {
+            if let Some(b) = obstacle_px(o, cam) {
+                thick_rect(&mut image, b, Rgb([0, 200, 0]), line_px);
+            }
+        }
+    }
     for t in targets {
         let c = CLASS_COLOURS[t.class_id % CLASS_COLOURS.len()];
         thick_rect(&mut image, t.bbox, Rgb(c), line_px);
@@ -161,14 +225,23 @@ pub fn annotate(rgb: &RgbImage, camera: Option<&CameraIntrinsics>, targets: &[Ta
             thick_line(&mut image, o, y, Rgb([0, 255, 0]), width);
             thick_line(&mut image, o, z, Rgb([0, 0, 255]), width);
         }
+        if let Some(cam) = camera {
+            draw_fruit(&mut image, t, cam, line_px);
+        }
         label(&mut image, t.bbox[0], t.bbox[1], &format!("{} {:.2}", t.class, t.score), Rgb(c), text_px);
     }
     image
 }
 
 /// Draws `targets` on `frame` and writes `images/<key>.jpg` under `dir` atomically.
-pub fn write_annotated(dir: &Path, key: &str, frame: &Frame, targets: &[Target]) -> anyhow::Result<()> {
-    let image = annotate(&frame.rgb, frame.camera.as_ref(), targets);
+pub fn write_annotated(
+    dir: &Path,
+    key: &str,
+    frame: &Frame,
+    targets: &[Target],
+    obstacles: &[Obstacle],
+) -> anyhow::Result<()> {
+    let image = annotate(&frame.rgb, frame.camera.as_ref(), targets, obstacles);
     let path = image_path(dir, key);
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
@@ -198,7 +271,7 @@ pub fn write_missing(
         let Some(src) = by_key.get(r.frame.as_str()) else { continue };
         match read(src) {
             Ok(frame) => {
-                write_annotated(dir, &r.frame, &frame, &r.targets)?;
+                write_annotated(dir, &r.frame, &frame, &r.targets, &r.obstacles)?;
                 drawn += 1;
             }
             Err(e) => eprintln!("no image for {}: {e}", r.frame),
@@ -240,6 +313,8 @@ mod tests {
             reason: None,
             extra: Default::default(),
             track_id: None,
+            fruit: None,
+            grasp_pose: None,
         }
     }
 
@@ -262,7 +337,7 @@ mod tests {
     fn draws_boxes_keypoints_and_axes() {
         let rgb = RgbImage::from_pixel(640, 480, Rgb([0, 0, 0]));
         let pose = CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), "test");
-        let out = annotate(&rgb, Some(&camera()), &[target(Some(pose))]);
+        let out = annotate(&rgb, Some(&camera()), &[target(Some(pose))], &[]);
         // Box edge in the class colour.
         assert_eq!(out.get_pixel(160, 299).0, CLASS_COLOURS[0]);
         // A keypoint dot (calyx) and the skeleton between abscission and calyx.
@@ -272,15 +347,45 @@ mod tests {
         assert_eq!(out.get_pixel(330, 240).0, [255, 0, 0]);
         assert_eq!(out.get_pixel(320, 250).0, [0, 255, 0]);
         // Without a camera no axes.
-        let plain = annotate(&rgb, None, &[target(None)]);
+        let plain = annotate(&rgb, None, &[target(None)], &[]);
         assert_eq!(plain.get_pixel(330, 240).0, [0, 0, 0]);
+    }
+
+    #[test]
+    fn draws_the_fruit_outline_approach_arrow_and_obstacle_boxes() {
+        let rgb = RgbImage::from_pixel(640, 480, Rgb([0, 0, 0]));
+        let mut t = target(None);
+        t.keypoints.clear();
+        t.fruit = Some(cutpose_core::apple::FruitSphere {
+            center: [0.0, 0.0, 0.5],
+            radius_m: 0.05,
+            points: 100,
+            center_base: None,
+        });
+        let mut g = CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), "sphere-hough");
+        g.direction = [0.6, 0.0, 0.8];
+        t.grasp_pose = Some(g);
+        let o = Obstacle {
+            min: [0.1, -0.05, 0.5],
+            max: [0.15, 0.0, 0.55],
+            points: 60,
+            min_base: None,
+            max_base: None,
+        };
+        let out = annotate(&rgb, Some(&camera()), &[t], &[o]);
+        // The outline: 600 · 0.05 / 0.5 = 60 px about (320, 240).
+        assert_eq!(out.get_pixel(320, 180).0, [255, 0, 0]);
+        // The box: its left edge at u = 320 + 600 · 0.1 / 0.55 ≈ 429, rows 180..240.
+        assert_eq!(out.get_pixel(429, 210).0, [0, 200, 0]);
+        // The arrow from 5 cm in front of the surface (u ≈ 234) to the surface (u ≈ 281).
+        assert_eq!(out.get_pixel(260, 240).0, [0, 0, 255]);
     }
 
     #[test]
     fn writes_a_jpeg_at_the_key_path() {
         let dir = std::env::temp_dir().join(format!("cutpose-annotate-{}", std::process::id()));
         let frame = Frame::rgb_only(RgbImage::from_pixel(64, 48, Rgb([10, 20, 30])));
-        write_annotated(&dir, "row1/a.png", &frame, &[]).unwrap();
+        write_annotated(&dir, "row1/a.png", &frame, &[], &[]).unwrap();
         let path = image_path(&dir, "row1/a.png");
         assert!(path.ends_with("row1/a.jpg"));
         assert_eq!(image::open(&path).unwrap().to_rgb8().dimensions(), (64, 48));

@@ -29,6 +29,9 @@ pub struct FrameRecord {
     pub height: u32,
     /// The targets, with the same schema as the HTTP API.
     pub targets: Vec<Target>,
+    /// Apple: the frame's obstacle boxes (camera frame, metres).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub obstacles: Vec<cutpose_core::apple::Obstacle>,
     /// Why the frame was skipped, when it was.
     pub error: Option<String>,
 }
@@ -103,6 +106,7 @@ mod tests {
             width: 1,
             height: 1,
             targets: Vec::new(),
+            obstacles: Vec::new(),
             error: None,
         }
     }

@@ -32,9 +32,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::Context;
+use cutpose_core::apple::{AppleParams, Obstacle};
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::frame::Frame;
 use cutpose_core::grape::GrapeParams;
+use cutpose_core::pipeline::apple::{AppleModels, AppleRunParams, run_apple};
 use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato_batch};
 use cutpose_core::pipeline::{ModelChoice, PipelineKind, PipelineModels, Timings};
@@ -50,6 +52,9 @@ use source::FrameSource;
 
 /// A decoded frame, or why it could not be read.
 type Decoded = (FrameSource, Result<Frame, String>);
+
+/// What a pipeline returns for one frame: its targets and (apple) its obstacle boxes.
+type Scored = (Vec<Target>, Vec<Obstacle>);
 
 fn read_frame(src: &FrameSource) -> Result<Frame, String> {
     let rgb_bytes = std::fs::read(&src.rgb).map_err(|e| format!("{}: {e}", src.rgb.display()))?;
@@ -80,6 +85,8 @@ enum Pipeline<'a> {
     Tomato(TomatoModels<'a>, TomatoParams),
     /// P2: frame by frame (one detector run, one segmentation run over all clusters).
     Grape(GrapeModels<'a>, NmsParams, GrapeParams),
+    /// P3: frame by frame (detector, frame-wide branch segmentation, fruit models, octree).
+    Apple(AppleModels<'a>, AppleRunParams),
 }
 
 impl Pipeline<'_> {
@@ -88,12 +95,21 @@ impl Pipeline<'_> {
         frames: &[&Frame],
         engine: &OrtEngine,
         timings: &mut Timings,
-    ) -> anyhow::Result<Vec<Vec<Target>>> {
+    ) -> anyhow::Result<Vec<Scored>> {
+        let no_obstacles = |t: Vec<Vec<Target>>| t.into_iter().map(|t| (t, Vec::new())).collect();
         let result = match self {
-            Pipeline::Tomato(models, params) => run_tomato_batch(frames, models, params, engine, timings),
-            Pipeline::Grape(models, nms, params) => {
-                frames.iter().map(|f| run_grape(f, models, *nms, params, None, engine, timings)).collect()
+            Pipeline::Tomato(models, params) => {
+                run_tomato_batch(frames, models, params, engine, timings).map(no_obstacles)
             }
+            Pipeline::Grape(models, nms, params) => frames
+                .iter()
+                .map(|f| run_grape(f, models, *nms, params, None, engine, timings))
+                .collect::<Result<Vec<_>, _>>()
+                .map(no_obstacles),
+            Pipeline::Apple(models, params) => frames
+                .iter()
+                .map(|f| run_apple(f, models, params, engine, timings).map(|o| (o.targets, o.obstacles)))
+                .collect(),
         };
         result.map_err(|e| anyhow::anyhow!("pipeline failed: {e}"))
     }
@@ -106,6 +122,7 @@ impl Pipeline<'_> {
                 m.keypoints.map_or(&m.detector.keypoint_names, |k| &k.keypoint_names),
             ),
             Pipeline::Grape(m, _, _) => (&m.detector.class_names, &[]),
+            Pipeline::Apple(m, _) => (&m.detector.class_names, &[]),
         }
     }
 }
@@ -128,6 +145,16 @@ impl<'a> Pipeline<'a> {
                     nms.conf = c;
                 }
                 Pipeline::Grape(models, nms, GrapeParams::default())
+            }
+            PipelineModels::Apple(models) => {
+                let mut nms = models.detector.nms;
+                if let Some(c) = conf {
+                    nms.conf = c;
+                }
+                Pipeline::Apple(
+                    models,
+                    AppleRunParams { nms, apple: AppleParams::default(), base_from_camera: None },
+                )
             }
         })
     }
@@ -203,11 +230,11 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
             for (src, frame) in pending.drain(..) {
                 let record = match frame {
                     Ok(f) => {
-                        let t = results.next().unwrap_or_default();
+                        let (t, obstacles) = results.next().unwrap_or_default();
                         targets += t.len();
                         // Before the journal line, so a journaled frame always has its image.
                         if let Some(dir) = &images_dir {
-                            annotate::write_annotated(dir, &src.key, &f, &t)?;
+                            annotate::write_annotated(dir, &src.key, &f, &t, &obstacles)?;
                         }
                         FrameRecord {
                             frame: src.key.clone(),
@@ -216,6 +243,7 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
                             width: f.width(),
                             height: f.height(),
                             targets: t,
+                            obstacles,
                             error: None,
                         }
                     }
@@ -234,6 +262,7 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
                             width: 0,
                             height: 0,
                             targets: Vec::new(),
+                            obstacles: Vec::new(),
                             error: Some(e),
                         }
                     }
@@ -288,6 +317,9 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
 /// Every derived output, replaced atomically.
 fn write_outputs(records: &[FrameRecord], out: &Path, save_txt: bool, fps: f64) -> anyhow::Result<()> {
     outputs::write_csv(records, &out.join("targets.csv"))?;
+    if records.iter().any(|r| !r.obstacles.is_empty()) {
+        outputs::write_obstacles(records, &out.join("obstacles.csv"))?;
+    }
     outputs::write_tracks(records, fps, &out.join("tracks.csv"))?;
     outputs::write_coco_predictions(records, &out.join("predictions.json"))?;
     if save_txt {

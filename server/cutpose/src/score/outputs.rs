@@ -28,11 +28,20 @@ pub fn write_csv(records: &[FrameRecord], path: &Path) -> anyhow::Result<()> {
         "fruit_radius_px",
         "fruit_radius_mm",
         "reason",
+        "fruit_x_m",
+        "fruit_y_m",
+        "fruit_z_m",
+        "fruit_radius_m",
+        "approach_x",
+        "approach_y",
+        "approach_z",
     ])?;
     let num = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
     for r in records {
         for (i, t) in r.targets.iter().enumerate() {
-            let pose = t.cut_pose.as_ref();
+            // Apple targets have a grasp pose instead: its point is the fruit's centre.
+            let pose = t.cut_pose.as_ref().or(t.grasp_pose.as_ref());
+            let (fruit, grasp) = (t.fruit.as_ref(), t.grasp_pose.as_ref());
             let extra = |k: &str| t.extra.get(k).and_then(serde_json::Value::as_f64);
             w.write_record([
                 r.frame.clone(),
@@ -52,7 +61,31 @@ pub fn write_csv(records: &[FrameRecord], path: &Path) -> anyhow::Result<()> {
                 num(extra("fruit_radius_px")),
                 num(extra("fruit_radius_mm")),
                 t.reason.clone().unwrap_or_default(),
+                num(fruit.map(|f| f.center[0])),
+                num(fruit.map(|f| f.center[1])),
+                num(fruit.map(|f| f.center[2])),
+                num(fruit.map(|f| f.radius_m)),
+                num(grasp.map(|g| g.direction[0])),
+                num(grasp.map(|g| g.direction[1])),
+                num(grasp.map(|g| g.direction[2])),
             ])?;
+        }
+    }
+    write_atomic(path, &w.into_inner()?)
+}
+
+/// Apple: one CSV row per obstacle box (camera frame, metres).
+pub fn write_obstacles(records: &[FrameRecord], path: &Path) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record([
+        "frame", "obstacle", "min_x_m", "min_y_m", "min_z_m", "max_x_m", "max_y_m", "max_z_m", "points",
+    ])?;
+    for r in records {
+        for (i, o) in r.obstacles.iter().enumerate() {
+            let mut row = vec![r.frame.clone(), i.to_string()];
+            row.extend(o.min.iter().chain(&o.max).map(|v| format!("{v:.4}")));
+            row.push(o.points.to_string());
+            w.write_record(&row)?;
         }
     }
     write_atomic(path, &w.into_inner()?)
@@ -141,7 +174,7 @@ pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::R
             .map(|t| Observation {
                 class_id: t.class_id,
                 bbox: t.bbox,
-                point: t.cut_pose.as_ref().map(|p| p.position),
+                point: t.tracked_point(false),
                 grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
             })
             .collect();
@@ -154,7 +187,7 @@ pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::R
                 i.to_string(),
                 e.track_id.to_string(),
                 e.consecutive_frames.to_string(),
-                t.cut_pose.as_ref().map(|p| p.method.clone()).unwrap_or_default(),
+                t.cut_pose.as_ref().or(t.grasp_pose.as_ref()).map(|p| p.method.clone()).unwrap_or_default(),
                 num(raw.map(|p| p[0])),
                 num(raw.map(|p| p[1])),
                 num(raw.map(|p| p[2])),
