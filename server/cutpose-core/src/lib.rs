@@ -20,6 +20,7 @@
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
 //! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
 //! - [`track`] — targets tracked across the frames of a stream, with filtered cut points.
+//! - [`phenotype`] — pipeline P5: phenotyping rows (fruit circles, registration, trusses, plots).
 //! - [`eval`] — metrics against ground truth, computed as pycocotools and the papers do.
 //! - [`testing`] — fake engine and fake models for tests.
 
@@ -33,6 +34,7 @@ pub mod formats;
 pub mod frame;
 pub mod fusion;
 pub mod grape;
+pub mod phenotype;
 pub mod pipeline;
 pub mod pose;
 pub mod preprocess;
