@@ -15,10 +15,14 @@
 //! - [`fruit`] — fruit and ribbon observations of one image; radius in mm; depth gate.
 //! - [`image`] — the per-image stage over an [`Engine`](crate::engine::Engine).
 //! - [`register`] — phase correlation (rustfft), windowed and constrained.
+//! - [`chain`] — the whole row: vertical offsets on a subset, columns chained by the odometer.
 //! - [`row`] — the row frame, column images, fruit merged across images.
 //! - [`truss`] — trusses and harvested trusses.
+//! - [`assemble`] — the row's fruit, trusses, ribbons and plots; harvest; weights.
 //! - [`plots`] — ribbons, plots, per-plot statistics, Pearson's r.
 
+pub mod assemble;
+pub mod chain;
 pub mod circle;
 pub mod fruit;
 pub mod image;

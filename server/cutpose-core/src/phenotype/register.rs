@@ -145,13 +145,11 @@ impl PhaseCorrelator {
     fn spectrum(
         &mut self,
         img: &GrayF32,
-        x0: usize,
-        y0: usize,
-        w: usize,
-        h: usize,
+        (x0, y0): (usize, usize),
         wx: &[f32],
         wy: &[f32],
     ) -> Vec<Complex32> {
+        let (w, h) = (wx.len(), wy.len());
         let [fx, fy, _, _] = self.plans(w, h);
         let mut mean = 0.0f64;
         for y in 0..h {
@@ -193,8 +191,8 @@ impl PhaseCorrelator {
         let (wx, wy) = (hann(w), hann(h));
         let (tx0, ty0) = (x0 as usize, y0 as usize);
         let (mx0, my0) = ((x0 - px) as usize, (y0 - py) as usize);
-        let ft = self.spectrum(target, tx0, ty0, w, h, &wx, &wy);
-        let fm = self.spectrum(moving, mx0, my0, w, h, &wx, &wy);
+        let ft = self.spectrum(target, (tx0, ty0), &wx, &wy);
+        let fm = self.spectrum(moving, (mx0, my0), &wx, &wy);
         let mut cross: Vec<Complex32> = ft
             .iter()
             .zip(&fm)
