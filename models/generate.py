@@ -658,6 +658,45 @@ def build_planted_semantic(name: str, seed: int) -> onnx.ModelProto:
                    [out_info("logits", ["batch", c, h // SEMANTIC_POOL, w // SEMANTIC_POOL])])
 
 
+# Planted row segmenter (pipeline P5, examples/row): a linear colour rule on raw pixels,
+# logit_c = 0.1 * (A_c . rgb + b_c) — the same rule the Rust test row
+# (server/cutpose-core/tests/common/row.rs, `class_logits`) paints its colours for.
+ROW_CLASSES = ["background", "fruit", "ribbon-blue", "ribbon-yellow"]
+ROW_RULE = [((0, 0, 0), 0.0), ((1, -1, 0), -80.0), ((-1, -1, 2), -150.0), ((1, 1, -2), -250.0)]
+ROW_SIZE = (256, 320)  # (h, w) of the example row's images
+ROW_COLOURS = [(50, 120, 45), (210, 40, 38), (40, 70, 215), (232, 212, 40)]
+
+
+def build_planted_row_semantic(name: str, seed: int) -> onnx.ModelProto:
+    """Row segmenter: the colour rule on the ImageNet-normalised input as one 1×1 Conv."""
+    h, w = ROW_SIZE
+    a = np.array([r for r, _ in ROW_RULE], dtype=np.float64)
+    b = np.array([c for _, c in ROW_RULE], dtype=np.float64)
+    std, mean = np.array(IMAGENET_STD), np.array(IMAGENET_MEAN)
+    weight = (0.1 * a * std).astype(np.float32).reshape(len(ROW_RULE), 3, 1, 1)
+    bias = (0.1 * (a @ mean + b)).astype(np.float32)
+    g = Builder(name, seed)
+    g.op("Conv", ["input", g.const(weight, "rule"), g.const(bias, "rule_bias")], ["logits"], kernel_shape=[1, 1])
+    return g.model([image_input("input", h, w)], [out_info("logits", ["batch", len(ROW_RULE), h, w])])
+
+
+def row_semantic_truth() -> dict:
+    h, w = ROW_SIZE
+    return {
+        "file": "planted/row-seg-semantic.onnx",
+        "format": "semantic",
+        "input": "input",
+        "input_size": [h, w],
+        "output": "logits",
+        "output_size": [h, w],
+        "input_independent": False,
+        "classifier": "logit_c = 0.1 * (A_c . rgb + b_c) on 0-255 pixels (1x1 Conv on the "
+                      "ImageNet-normalised input)",
+        "classes": [{"id": i, "name": n, "a": list(r), "b": c, "example_rgb": list(ROW_COLOURS[i])}
+                    for i, (n, (r, c)) in enumerate(zip(ROW_CLASSES, ROW_RULE))],
+    }
+
+
 def detector_truth(file: str, names, boxes, keypoints=None) -> dict:
     h, w = DET_SIZE
     layout, n = anchor_layout(h, w)
@@ -793,6 +832,8 @@ def committed_models():
                                       task="pose", keypoints=pose_keypoints())),
         ("planted/grape-stem-semantic.onnx",
          lambda: build_planted_semantic("planted-grape-stem-semantic", 205)),
+        ("planted/row-seg-semantic.onnx",
+         lambda: build_planted_row_semantic("planted-row-seg-semantic", 206)),
     ]
 
 
@@ -809,6 +850,7 @@ def truth() -> dict:
                                           keypoints=pose_keypoints()),
             "pedicel-simcc": simcc_truth(),
             "grape-stem-semantic": semantic_truth(),
+            "row-seg-semantic": row_semantic_truth(),
         },
     }
 
@@ -1270,6 +1312,26 @@ class SelfTest:
         self.expect((am[1] == quad).all(), f"{rel}: noisy quadrant image misclassified")
         self.expect((am[2] == tiles).all(), f"{rel}: tile image misclassified")
         print(f"  ok {rel} ({size} B): colour quadrants, noisy quadrants and 4×4 tiles classified right")
+
+        # row segmenter: four vertical bands of the example colours
+        e = t["models"]["row-seg-semantic"]
+        rel = e["file"]
+        size = self.header(rel, None)
+        h, w = e["input_size"]
+        rgb = np.zeros((h, w, 3), dtype=np.float64)
+        for i, c in enumerate(e["classes"]):
+            rgb[:, i * w // 4:(i + 1) * w // 4] = c["example_rgb"]
+        mean, std = np.array(IMAGENET_MEAN), np.array(IMAGENET_STD)
+        batch = ((rgb - mean) / std).transpose(2, 0, 1)[None].astype(np.float32)
+        s, (logits,) = self.run(rel, batch)
+        self.io(rel, s, [("input", ft, ["batch", 3, h, w])], [("logits", ft, ["batch", 4, h, w])])
+        am = logits.argmax(axis=1)[0]
+        want = np.repeat(np.arange(4), w // 4)[None].repeat(h, 0)
+        self.expect((am == want).all(), f"{rel}: colour bands misclassified")
+        pix = np.array(e["classes"][1]["example_rgb"], dtype=np.float64)
+        rule = 0.1 * (np.array(e["classes"][1]["a"]) @ pix + e["classes"][1]["b"])
+        self.expect(abs(float(logits[0, 1, 0, w // 4]) - rule) < 1e-3, f"{rel}: fruit logit {logits[0, 1, 0, w // 4]}")
+        print(f"  ok {rel} ({size} B): background, fruit and both ribbon colours classified right")
 
     # -- manifest ----------------------------------------------------------------------
 

@@ -91,7 +91,7 @@ fn score_run(spec: &RowSpec, run: &RowRun) -> Scored {
         camera_heights_mm: spec.heights_mm[..KEPT].to_vec(),
         plant_distance_m: spec.plant_distance_m,
         focal_px: spec.focal_px,
-        scale: params.registration_scale,
+        scale: params.registration_scale(spec.width, spec.height),
     };
     let chain = ChainParams::default();
     let mix = |stop: usize, cam: usize| {
@@ -117,7 +117,8 @@ fn score_run(spec: &RowSpec, run: &RowRun) -> Scored {
         steps.push(r.offset);
         previous = current;
     }
-    let layout = row_layout(&cams, &steps, params.registration_scale, f64::from(spec.height));
+    let layout =
+        row_layout(&cams, &steps, params.registration_scale(spec.width, spec.height), f64::from(spec.height));
     let observations: Vec<ImageObservations> = kept
         .iter()
         .zip(&analyses)

@@ -28,6 +28,8 @@ pub enum Command {
     Serve(ServeArgs),
     /// Score a folder of images (batch pipeline, optional ground truth).
     Score(ScoreArgs),
+    /// Phenotype a greenhouse row (pipeline P5): fruit, trusses, plots from a row's images.
+    Phenotype(PhenotypeArgs),
     /// Inspect a model repository.
     Models {
         /// list | check
@@ -125,6 +127,70 @@ pub struct ScoreArgs {
     /// `tracks.csv` follows targets across frames (tracking, grape selection, low-pass).
     #[arg(long, env = "CUTPOSE_FPS", default_value_t = 30.0)]
     pub fps: f64,
+    /// Engine settings.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// `cutpose phenotype`.
+#[derive(Debug, Clone, Args)]
+pub struct PhenotypeArgs {
+    /// The row's folder: RGB images named by --pattern, `<stem>_depth.png` beside each.
+    pub rowdir: PathBuf,
+    /// Output folder (re-running with the same folder resumes).
+    #[arg(long, env = "CUTPOSE_OUT", default_value = "runs/phenotype")]
+    pub out: PathBuf,
+    /// Model repository folder (with a [pipelines.phenotype] table).
+    #[arg(long, env = "CUTPOSE_MODELS", default_value = "models")]
+    pub models: PathBuf,
+    /// The same row after harvest: trusses missing there are harvested.
+    #[arg(long)]
+    pub post: Option<PathBuf>,
+    /// Plot weights, CSV `plot,weight`: Pearson's r against the plot mean radius.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// File-name pattern with {time}, {camera}, {odometer} (mm), {skip}.
+    #[arg(long, default_value = cutpose_core::phenotype::names::DEFAULT_PATTERN)]
+    pub pattern: String,
+    /// Height of each camera index, mm (seed 002: 930, 1630, 2300, 3000).
+    #[arg(long, value_delimiter = ',', default_value = "930,1630,2300,3000")]
+    pub camera_heights: Vec<f64>,
+    /// Camera indices kept (seed 002 discards the top camera).
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    pub cameras: Vec<u32>,
+    /// Camera intrinsics JSON for every image (a `<stem>_camera.json` or `camera.json` beside it wins).
+    #[arg(long, env = "CUTPOSE_CAMERA")]
+    pub camera: Option<PathBuf>,
+    /// Distance from the cameras to the plants, metres (for the registration predictions).
+    #[arg(long, default_value_t = 0.5)]
+    pub plant_distance_m: f64,
+    /// Front-row gate: nearest fruit depth kept, metres.
+    #[arg(long, default_value_t = 0.2)]
+    pub depth_min_m: f64,
+    /// Front-row gate: farthest fruit depth kept, metres.
+    #[arg(long, default_value_t = 0.9)]
+    pub depth_max_m: f64,
+    /// Registration search half-window around the prediction, mm at the plants.
+    #[arg(long, default_value_t = 50.0)]
+    pub search_mm: f64,
+    /// Stops used for the vertical registration (median applied to all).
+    #[arg(long, default_value_t = 16)]
+    pub vertical_subset: usize,
+    /// Longest side of the registration images, pixels.
+    #[arg(long, default_value_t = 640)]
+    pub registration_max_side: u32,
+    /// Images of one stop have odometer readings within this, mm.
+    #[arg(long, default_value_t = 100.0)]
+    pub stop_tolerance_mm: f64,
+    /// Ribbon sightings closer than this along the row are one ribbon, mm.
+    #[arg(long, default_value_t = 150.0)]
+    pub ribbon_merge_mm: f64,
+    /// TrueType font for chart text.
+    #[arg(long, env = "CUTPOSE_FONT")]
+    pub font: Option<PathBuf>,
+    /// Images per engine run.
+    #[arg(long, env = "CUTPOSE_BATCH", default_value_t = 8)]
+    pub batch: usize,
     /// Engine settings.
     #[command(flatten)]
     pub engine: EngineArgs,

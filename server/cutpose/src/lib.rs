@@ -13,6 +13,7 @@
 //! - [`serve`] — wiring: load the repository, bind, serve, shut down.
 //! - [`models_cmd`] — `models list` / `models check`.
 //! - [`score`] — batch scoring of image folders.
+//! - [`phenotype`] — `cutpose phenotype`: pipeline P5 over a greenhouse row's images.
 
 pub mod cli;
 pub mod error;
@@ -22,6 +23,7 @@ pub mod input;
 pub mod kserve;
 pub mod metrics;
 pub mod models_cmd;
+pub mod phenotype;
 pub mod score;
 pub mod serve;
 pub mod service;

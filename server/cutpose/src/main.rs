@@ -30,6 +30,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Score(args) => cutpose::score::run(args, cli.ort_lib),
+        Command::Phenotype(args) => cutpose::phenotype::run(args, cli.ort_lib),
         Command::Models { command: ModelsCommand::List { repo, json } } => {
             models_cmd::list(&repo, &plain, json)
         }

@@ -62,13 +62,21 @@ pub struct ImageParams {
     /// Weight of the segmentation in the registration image; the rest is grey level (seed
     /// 002 §2.4: "heavily biased towards the tomato segmentations").
     pub mix_fruit_weight: f32,
-    /// Scale of the registration image relative to the camera image.
-    pub registration_scale: f64,
+    /// Longest side of the registration image, pixels: camera images are shrunk to it
+    /// (never enlarged); phase correlation is sub-pixel, so half of 1280 px loses nothing.
+    pub registration_max_side: u32,
+}
+
+impl ImageParams {
+    /// Scale of the registration image of a `w × h` camera image.
+    pub fn registration_scale(&self, w: u32, h: u32) -> f64 {
+        (f64::from(self.registration_max_side) / f64::from(w.max(h).max(1))).min(1.0)
+    }
 }
 
 impl Default for ImageParams {
     fn default() -> Self {
-        Self { fruit: FruitParams::default(), mix_fruit_weight: 0.8, registration_scale: 1.0 }
+        Self { fruit: FruitParams::default(), mix_fruit_weight: 0.8, registration_max_side: 640 }
     }
 }
 
@@ -286,7 +294,8 @@ fn analyse_one(
             keep(region, class_meaning(name), name, &mut segmented);
         }
     }
-    let mix = registration_mix(&frame.rgb, &segmented, params.mix_fruit_weight, params.registration_scale);
+    let scale = params.registration_scale(w, h);
+    let mix = registration_mix(&frame.rgb, &segmented, params.mix_fruit_weight, scale);
     Ok(ImageAnalysis { fruit, rejected, ribbons, mix })
 }
 

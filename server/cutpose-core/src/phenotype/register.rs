@@ -54,7 +54,7 @@ impl GrayF32 {
 }
 
 /// An offset that maps a pixel `p` of the moving image to `p + (dx, dy)` in the target.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Offset {
     /// Along x, pixels.
     pub dx: f64,

@@ -344,6 +344,7 @@ fn shade(world: &RowWorld, fruit: &[&TrueFruit], x: f64, y: f64, plane_mm: f64) 
             let t = rho / f.r_mm;
             // Lit from the upper left: brighter there, darker towards the rim.
             let light = 0.75 + 0.25 * (1.0 - t * t) + 0.1 * ((f.x_mm - x) + (y - f.y_mm)) / f.r_mm;
+            let light = (light * 8.0).round() / 8.0;
             let r = (175.0 + 55.0 * light.clamp(0.0, 1.0)).min(230.0);
             let g = 30.0 + 22.0 * light.clamp(0.0, 1.0);
             let b = 28.0 + 18.0 * light.clamp(0.0, 1.0);
@@ -361,9 +362,11 @@ fn shade(world: &RowWorld, fruit: &[&TrueFruit], x: f64, y: f64, plane_mm: f64) 
             return ([185, 40, 38], 1600.0);
         }
     }
-    let n = 0.65 * value_noise(x, y, 45.0, 11) + 0.35 * value_noise(x, y, 12.0, 23);
+    // Leaves in five shades (few levels keep the example PNGs small), flat behind the fruit.
+    let n = 0.75 * value_noise(x, y, 60.0, 11) + 0.25 * value_noise(x, y, 25.0, 23);
+    let n = (n * 5.0).round() / 5.0;
     let r = 30.0 + 45.0 * n;
     let g = 85.0 + 75.0 * n;
     let b = 30.0 + 35.0 * n;
-    ([r as u8, g as u8, b as u8], plane_mm + 80.0 + 40.0 * n)
+    ([r as u8, g as u8, b as u8], plane_mm + 80.0)
 }

@@ -12,7 +12,14 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 use cutpose_core::target::Target;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+
+/// A journal line: one record per key (the first one read wins).
+pub trait Keyed: Serialize + DeserializeOwned {
+    /// The record's key.
+    fn key(&self) -> &str;
+}
 
 /// One scored frame (or the reason it could not be scored).
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -33,15 +40,22 @@ pub struct FrameRecord {
     pub error: Option<String>,
 }
 
-/// The journal file, open for appending.
-pub struct Journal {
-    file: File,
+impl Keyed for FrameRecord {
+    fn key(&self) -> &str {
+        &self.frame
+    }
 }
 
-impl Journal {
+/// The journal file, open for appending.
+pub struct Journal<R = FrameRecord> {
+    file: File,
+    _records: std::marker::PhantomData<R>,
+}
+
+impl<R: Keyed> Journal<R> {
     /// Opens (or creates) the journal, drops a partial last line, and returns the records
     /// already in it.
-    pub fn open(path: &Path) -> anyhow::Result<(Self, Vec<FrameRecord>)> {
+    pub fn open(path: &Path) -> anyhow::Result<(Self, Vec<R>)> {
         let mut records = Vec::new();
         if path.exists() {
             let text = std::fs::read(path)?;
@@ -61,19 +75,19 @@ impl Journal {
                 if line.trim().is_empty() {
                     continue;
                 }
-                if let Ok(r) = serde_json::from_str::<FrameRecord>(&line)
-                    && seen.insert(r.frame.clone())
+                if let Ok(r) = serde_json::from_str::<R>(&line)
+                    && seen.insert(r.key().to_string())
                 {
                     records.push(r);
                 }
             }
         }
         let file = OpenOptions::new().create(true).append(true).open(path)?;
-        Ok((Self { file }, records))
+        Ok((Self { file, _records: std::marker::PhantomData }, records))
     }
 
     /// Appends one record as one line and flushes it to the OS.
-    pub fn append(&mut self, record: &FrameRecord) -> anyhow::Result<()> {
+    pub fn append(&mut self, record: &R) -> anyhow::Result<()> {
         let mut line = serde_json::to_vec(record)?;
         line.push(b'\n');
         self.file.write_all(&line)?;
@@ -114,7 +128,7 @@ mod tests {
         let path = dir.join("frames.jsonl");
         let _ = std::fs::remove_file(&path);
         {
-            let (mut j, old) = Journal::open(&path).expect("open");
+            let (mut j, old) = Journal::<FrameRecord>::open(&path).expect("open");
             assert!(old.is_empty());
             j.append(&record("a.png")).expect("append");
             j.append(&record("b.png")).expect("append");
@@ -123,11 +137,11 @@ mod tests {
         let mut f = OpenOptions::new().append(true).open(&path).expect("open");
         f.write_all(b"{\"frame\": \"c.png\", \"rg").expect("write");
         drop(f);
-        let (mut j, old) = Journal::open(&path).expect("reopen");
+        let (mut j, old) = Journal::<FrameRecord>::open(&path).expect("reopen");
         let frames: Vec<&str> = old.iter().map(|r| r.frame.as_str()).collect();
         assert_eq!(frames, vec!["a.png", "b.png"]);
         j.append(&record("c.png")).expect("append");
-        let (_, again) = Journal::open(&path).expect("reopen");
+        let (_, again) = Journal::<FrameRecord>::open(&path).expect("reopen");
         assert_eq!(again.len(), 3);
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -51,7 +51,7 @@ use source::FrameSource;
 /// A decoded frame, or why it could not be read.
 type Decoded = (FrameSource, Result<Frame, String>);
 
-fn read_frame(src: &FrameSource) -> Result<Frame, String> {
+pub(crate) fn read_frame(src: &FrameSource) -> Result<Frame, String> {
     let rgb_bytes = std::fs::read(&src.rgb).map_err(|e| format!("{}: {e}", src.rgb.display()))?;
     let rgb = input::decode_rgb(&rgb_bytes).map_err(|e| format!("{}: {e}", src.rgb.display()))?;
     let camera = match &src.camera {
@@ -145,7 +145,7 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     }
     let images_dir = args.save_images.then(|| args.out.join("images"));
     let journal_path = args.out.join("frames.jsonl");
-    let (mut journal, done) = Journal::open(&journal_path)?;
+    let (mut journal, done) = Journal::<FrameRecord>::open(&journal_path)?;
     let done_keys: HashSet<String> = done.iter().map(|r| r.frame.clone()).collect();
     let todo: Vec<FrameSource> = frames.iter().filter(|f| !done_keys.contains(&f.key)).cloned().collect();
 
@@ -269,7 +269,7 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     })?;
     bar.finish_and_clear();
 
-    let (_, mut records) = Journal::open(&journal_path)?;
+    let (_, mut records) = Journal::<FrameRecord>::open(&journal_path)?;
     records.sort_by(|a, b| a.frame.cmp(&b.frame));
     write_outputs(&records, &args.out, args.save_txt, args.fps)?;
     if let Some(dir) = &images_dir {

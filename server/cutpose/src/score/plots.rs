@@ -130,12 +130,12 @@ fn default_bins(n: usize) -> usize {
     ((n as f64).sqrt().ceil() as usize).clamp(5, 30)
 }
 
-type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-type DrawResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
+pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+pub(crate) type DrawResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
 
 /// Draws with `draw(area, text)` on a white canvas and returns the picture; `text` says
 /// whether a font is available.
-fn render(draw: impl FnOnce(&Area<'_>, bool) -> DrawResult) -> anyhow::Result<RgbImage> {
+pub(crate) fn render(draw: impl FnOnce(&Area<'_>, bool) -> DrawResult) -> anyhow::Result<RgbImage> {
     let (w, h) = SIZE_PX;
     let mut buf = vec![255u8; w as usize * h as usize * 3];
     {
@@ -146,7 +146,7 @@ fn render(draw: impl FnOnce(&Area<'_>, bool) -> DrawResult) -> anyhow::Result<Rg
     RgbImage::from_raw(w, h, buf).context("chart buffer of the wrong size")
 }
 
-fn write_png(path: &Path, image: &RgbImage) -> anyhow::Result<()> {
+pub(crate) fn write_png(path: &Path, image: &RgbImage) -> anyhow::Result<()> {
     let mut bytes = Vec::new();
     image.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).context("encoding PNG")?;
     write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))

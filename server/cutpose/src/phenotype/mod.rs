@@ -1,0 +1,263 @@
+//! `cutpose phenotype`: pipeline P5 (seed 002) over the image folders of a row-scanning
+//! robot, up to plot-level statistics.
+//!
+//! # Layout
+//! - [`source`] — file names (time, camera, odometer), stops, kept cameras.
+//! - [`analyse`] — pass 1: every image through the fruit model, journaled, with its
+//!   registration image cached.
+//! - [`rowrun`] — passes 2–3: vertical offsets, columns chained (journaled), the row.
+//! - [`records`] — the journal lines.
+//! - [`outputs`] — CSV files and `metrics.json`.
+//! - [`draw`] — the row mosaic and the per-plot chart.
+//!
+//! Under `--out`: `images.jsonl` and `columns.jsonl` (the journals: re-running resumes),
+//! `cache/` (registration images), and with `--post` the same under `post/`.
+
+pub mod analyse;
+pub mod draw;
+pub mod outputs;
+pub mod records;
+pub mod rowrun;
+pub mod source;
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use cutpose_core::formats::ModelSpec;
+use cutpose_core::phenotype::assemble::{RowParams, apply_harvest, correlate_weights};
+use cutpose_core::phenotype::chain::ChainParams;
+use cutpose_core::phenotype::fruit::FruitParams;
+use cutpose_core::phenotype::image::{ImageParams, RowModels};
+use cutpose_core::phenotype::names::FileNamePattern;
+use cutpose_engine::OrtEngine;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::cli::PhenotypeArgs;
+use crate::score::journal::Journal;
+use outputs::{HarvestSummary, ImageCounts};
+use records::ImageRecord;
+use rowrun::{RowConfig, RowRun};
+
+/// The models of `[pipelines.phenotype]`: the fruit model is the instance segmenter, else
+/// the semantic segmenter, else the detector; a detector next to a segmenter gives ribbons.
+fn row_models(engine: &OrtEngine) -> anyhow::Result<(ModelSpec, Option<ModelSpec>)> {
+    let repo = engine.repository();
+    let p = repo.pipeline("phenotype").context("the repository configures no [pipelines.phenotype]")?;
+    let spec = |name: &str| -> anyhow::Result<ModelSpec> {
+        repo.specs()
+            .into_iter()
+            .find(|s| s.name == name)
+            .cloned()
+            .with_context(|| format!("no model '{name}'"))
+    };
+    let fruit = p
+        .instance_segmenter
+        .clone()
+        .or_else(|| p.segmenter.clone())
+        .or_else(|| p.detector.clone())
+        .context("[pipelines.phenotype] names no instance_segmenter, segmenter or detector")?;
+    let ribbons = match (&p.detector, fruit.as_str()) {
+        (Some(d), f) if d != f => Some(spec(d)?),
+        _ => None,
+    };
+    Ok((spec(&fruit)?, ribbons))
+}
+
+struct Ctx<'a> {
+    args: &'a PhenotypeArgs,
+    pattern: FileNamePattern,
+    slots: Vec<(u32, f64)>,
+    engine: &'a OrtEngine,
+    models: RowModels<'a>,
+    params: ImageParams,
+    config: RowConfig,
+}
+
+/// One row: discover, analyse, register, assemble.
+fn process_row(
+    ctx: &Ctx<'_>,
+    dir: &Path,
+    out: &Path,
+    label: &str,
+) -> anyhow::Result<(RowRun, ImageCounts, usize)> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let src = source::discover(
+        dir,
+        &ctx.pattern,
+        &ctx.slots,
+        ctx.args.camera.as_deref(),
+        ctx.args.stop_tolerance_mm,
+    )
+    .with_context(|| format!("reading row {}", dir.display()))?;
+    if src.files.is_empty() {
+        anyhow::bail!(
+            "no images of the kept cameras in {} match the pattern '{}' ({} unmatched, {} of other cameras)",
+            dir.display(),
+            ctx.pattern,
+            src.unmatched.len(),
+            src.discarded
+        );
+    }
+    for u in src.unmatched.iter().take(5) {
+        eprintln!("{label}: ignored {u} (the file-name pattern '{}' does not read it)", ctx.pattern);
+    }
+    let bar = ProgressBar::with_draw_target(
+        Some(src.files.len() as u64),
+        if std::io::stdout().is_terminal() {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        },
+    );
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} {bar:40} {pos}/{len} {per_sec} ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(label.to_string());
+    let journal = out.join("images.jsonl");
+    let cache = out.join("cache");
+    let stats = analyse::run_pass(
+        &src.files,
+        &journal,
+        &cache,
+        &ctx.models,
+        &ctx.params,
+        ctx.engine,
+        ctx.args.batch,
+        &bar,
+    )?;
+    bar.finish_and_clear();
+    let (_, records) = Journal::<ImageRecord>::open(&journal)?;
+    let keys: std::collections::HashSet<&str> = src.files.iter().map(|f| f.frame.key.as_str()).collect();
+    let records: Vec<ImageRecord> = records.into_iter().filter(|r| keys.contains(r.image.as_str())).collect();
+    let run = rowrun::register_row(records, &src.stops_mm, out, &cache, &ctx.config)?;
+    let counts = ImageCounts {
+        analysed: run.images.len(),
+        skipped: run.skipped.len(),
+        discarded: src.discarded,
+        unmatched: src.unmatched.len(),
+        stops: src.stops_mm.len(),
+    };
+    Ok((run, counts, stats.analysed + stats.failed))
+}
+
+fn config(args: &PhenotypeArgs, slots: &[(u32, f64)]) -> anyhow::Result<(ImageParams, RowConfig)> {
+    let positive = |name: &str, v: f64| -> anyhow::Result<f64> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            anyhow::bail!("--{name} must be a positive number, got {v}")
+        }
+    };
+    positive("plant-distance-m", args.plant_distance_m)?;
+    positive("search-mm", args.search_mm)?;
+    if !(args.depth_min_m >= 0.0 && args.depth_max_m > args.depth_min_m) {
+        anyhow::bail!("--depth-min-m must be ≥ 0 and below --depth-max-m");
+    }
+    let fruit = FruitParams {
+        depth_min_m: args.depth_min_m,
+        depth_max_m: args.depth_max_m,
+        ..FruitParams::default()
+    };
+    let params = ImageParams {
+        fruit,
+        registration_max_side: args.registration_max_side.max(32),
+        ..ImageParams::default()
+    };
+    let chain = ChainParams {
+        search_mm: args.search_mm,
+        vertical_subset: args.vertical_subset.max(1),
+        ..ChainParams::default()
+    };
+    Ok((
+        params,
+        RowConfig {
+            heights_mm: slots.iter().map(|s| s.1).collect(),
+            plant_distance_m: args.plant_distance_m,
+            chain,
+            ribbon_merge_mm: args.ribbon_merge_mm,
+            row: RowParams::default(),
+        },
+    ))
+}
+
+/// Runs `cutpose phenotype`.
+pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    let started = Instant::now();
+    let pattern = FileNamePattern::parse(&args.pattern).map_err(|e| anyhow::anyhow!("--pattern: {e}"))?;
+    let slots = source::slots(&args.cameras, &args.camera_heights)?;
+    let (params, row_config) = config(&args, &slots)?;
+    let weights = args.weights.as_deref().map(outputs::read_weights).transpose()?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    crate::score::fonts::init(args.font.as_deref());
+
+    let opts = crate::serve::engine_options(&args.engine, ort_lib)?;
+    let engine = OrtEngine::open(&args.models, &opts)
+        .with_context(|| format!("loading model repository {}", args.models.display()))?;
+    engine.warm_up().context("warming up the models")?;
+    let (fruit_model, ribbon_model) = row_models(&engine)?;
+    let ctx = Ctx {
+        args: &args,
+        pattern,
+        slots,
+        engine: &engine,
+        models: RowModels { fruit: &fruit_model, ribbons: ribbon_model.as_ref() },
+        params,
+        config: row_config,
+    };
+
+    let (mut pre, counts, mut analysed_now) = process_row(&ctx, &args.rowdir, &args.out, "pre")?;
+    let harvest = match &args.post {
+        Some(dir) => {
+            let (post, _, n) = process_row(&ctx, dir, &args.out.join("post"), "post")?;
+            analysed_now += n;
+            let alignment = apply_harvest(&mut pre.result, &post.result, &ctx.config.row);
+            if !alignment.by_ribbons {
+                eprintln!(
+                    "warning: {} ribbons before and {} after harvest: rows compared without ribbon alignment",
+                    pre.result.ribbons.len(),
+                    post.result.ribbons.len()
+                );
+            }
+            Some(HarvestSummary {
+                alignment,
+                harvested_trusses: pre.result.trusses.iter().filter(|t| t.harvested == Some(true)).count(),
+                harvested_fruit: pre.result.plots.iter().filter_map(|p| p.harvested_fruit).sum(),
+                post_fruit: post.result.fruit.len(),
+                post_trusses: post.result.trusses.len(),
+            })
+        }
+        None => None,
+    };
+    let corr = weights.as_ref().and_then(|w| correlate_weights(&mut pre.result.plots, w));
+    outputs::write_csvs(&args.out, &pre)?;
+    draw::write_mosaic(&args.out.join("row.png"), &pre, &args.out.join("cache"))?;
+    draw::write_plot_chart(&args.out.join("plots.png"), &pre)?;
+    let elapsed = started.elapsed().as_secs_f64();
+    let m = outputs::metrics(&pre, counts, harvest, corr, elapsed, analysed_now);
+    outputs::write_metrics(&args.out, &m)?;
+    println!(
+        "row: {} images ({} skipped), {} fruit in {} trusses, {} ribbons → {} plots{}{}; {:.1}s ({:.1} images/s); results in {}",
+        m.images.analysed,
+        m.images.skipped,
+        m.fruit,
+        m.trusses,
+        m.ribbons,
+        m.plots,
+        m.harvest
+            .as_ref()
+            .map_or_else(String::new, |h| format!(", {} trusses harvested", h.harvested_trusses)),
+        m.radius_vs_weight.map_or_else(String::new, |c| format!(
+            ", radius vs weight r = {:.2} (p = {:.2e}, n = {})",
+            c.r, c.p, c.n
+        )),
+        elapsed,
+        m.images_per_s,
+        args.out.display()
+    );
+    engine.shutdown();
+    Ok(ExitCode::SUCCESS)
+}
