@@ -84,7 +84,9 @@ fn phenotype_known_answers_resume_and_bad_images() {
         let found = trusses
             .iter()
             .min_by(|a, b| {
-                let d = |r: &std::collections::HashMap<String, String>| (num(r, "x_px") - x).hypot(num(r, "y_px") - y);
+                let d = |r: &std::collections::HashMap<String, String>| {
+                    (num(r, "x_px") - x).hypot(num(r, "y_px") - y)
+                };
                 d(a).total_cmp(&d(b))
             })
             .expect("a truss");
@@ -104,7 +106,8 @@ fn phenotype_known_answers_resume_and_bad_images() {
         assert!((num(&r, "offset_y_px") - want_y).abs() < 2.0, "{r:?} vs {want_y}");
     }
     let metrics: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).expect("metrics")).expect("json");
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).expect("metrics"))
+            .expect("json");
     assert_eq!(metrics["images"]["discarded"], 6, "the top camera is discarded");
     assert!(metrics["observations"]["rejected"]["not-front-row"].as_u64().unwrap_or(0) >= 4, "{metrics}");
     assert!(metrics["radius_vs_weight"]["r"].as_f64().expect("r") > 0.95, "{metrics}");

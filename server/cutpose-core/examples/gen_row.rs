@@ -19,11 +19,13 @@ fn write_run(dir: &Path, spec: &RowSpec, run: &RowRun) -> std::io::Result<()> {
         let stem = img.stem();
         img.rgb.save(dir.join(format!("{stem}.png"))).map_err(std::io::Error::other)?;
         let depth: ImageBuffer<Luma<u16>, Vec<u16>> =
-            ImageBuffer::from_raw(spec.width, spec.height, img.depth_mm.clone()).ok_or_else(|| std::io::Error::other("depth size"))?;
+            ImageBuffer::from_raw(spec.width, spec.height, img.depth_mm.clone())
+                .ok_or_else(|| std::io::Error::other("depth size"))?;
         depth.save(dir.join(format!("{stem}_depth.png"))).map_err(std::io::Error::other)?;
     }
     let c = run.camera;
-    let camera = serde_json::json!({"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "depth_scale": c.depth_scale});
+    let camera =
+        serde_json::json!({"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "depth_scale": c.depth_scale});
     std::fs::write(dir.join("camera.json"), serde_json::to_string_pretty(&camera)? + "\n")
 }
 
@@ -31,7 +33,8 @@ fn truth(spec: &RowSpec, world: &RowWorld, pre: &RowRun, post: &RowRun) -> serde
     let s = spec.px_per_mm();
     let plots: Vec<serde_json::Value> = (0..3)
         .map(|p| {
-            let radii: Vec<f64> = world.fruit.iter().filter(|f| world.trusses[f.truss].plot == p).map(|f| f.r_mm).collect();
+            let radii: Vec<f64> =
+                world.fruit.iter().filter(|f| world.trusses[f.truss].plot == p).map(|f| f.r_mm).collect();
             let harvested: Vec<f64> = world
                 .fruit
                 .iter()
@@ -96,6 +99,11 @@ fn main() -> std::io::Result<()> {
     std::fs::write(out.join("row").join("plot_weights.csv"), weights)?;
     let t = truth(&spec, &world, &pre, &post);
     std::fs::write(out.join("row").join("truth.json"), serde_json::to_string_pretty(&t)? + "\n")?;
-    println!("wrote {} and {} ({} images each)", out.join("row").display(), out.join("row-post").display(), pre.images.len());
+    println!(
+        "wrote {} and {} ({} images each)",
+        out.join("row").display(),
+        out.join("row-post").display(),
+        pre.images.len()
+    );
     Ok(())
 }

@@ -342,6 +342,11 @@ pub fn process_frame(
             let nms = opts.nms_for(gm.detector);
             run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
         }
+        PipelineModels::Phenotype(_) => {
+            return Err(ServiceError::Invalid(
+                "the phenotype pipeline scores whole rows, not frames: run `cutpose phenotype ROWDIR`".into(),
+            ));
+        }
     };
     timings.add("total", start.elapsed().as_secs_f64() * 1e3);
     Ok(CutPoseResponse {

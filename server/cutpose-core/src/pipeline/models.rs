@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::grape::GrapeModels;
 use super::tomato::TomatoModels;
 use crate::formats::{ModelFormat, ModelRole, ModelSpec};
+use crate::phenotype::image::RowModels;
 
 /// The pipelines a frame can run through (`options.pipeline`, `score --pipeline`,
 /// `[pipelines.NAME]`).
@@ -27,17 +28,21 @@ pub enum PipelineKind {
     Tomato,
     /// P2: detector → ROI stem segmentation → cut point.
     Grape,
+    /// P5: a greenhouse row's images → fruit, trusses, plots (`cutpose phenotype`, whole
+    /// rows, not single frames).
+    Phenotype,
 }
 
 impl PipelineKind {
     /// Every pipeline, in the order help texts list them.
-    pub const ALL: [PipelineKind; 2] = [PipelineKind::Tomato, PipelineKind::Grape];
+    pub const ALL: [PipelineKind; 3] = [PipelineKind::Tomato, PipelineKind::Grape, PipelineKind::Phenotype];
 
     /// The name in options, manifests and responses.
     pub fn as_str(&self) -> &'static str {
         match self {
             PipelineKind::Tomato => "tomato",
             PipelineKind::Grape => "grape",
+            PipelineKind::Phenotype => "phenotype",
         }
     }
 
@@ -46,6 +51,7 @@ impl PipelineKind {
         match self {
             PipelineKind::Tomato => &[Slot::Detector, Slot::Keypoints],
             PipelineKind::Grape => &[Slot::Detector, Slot::Segmenter],
+            PipelineKind::Phenotype => &[Slot::Detector, Slot::Segmenter],
         }
     }
 
@@ -191,6 +197,8 @@ pub enum PipelineModels<'a> {
     Tomato(TomatoModels<'a>),
     /// P2.
     Grape(GrapeModels<'a>),
+    /// P5.
+    Phenotype(RowModels<'a>),
 }
 
 impl PipelineModels<'_> {
@@ -199,6 +207,7 @@ impl PipelineModels<'_> {
         match self {
             PipelineModels::Tomato(_) => PipelineKind::Tomato,
             PipelineModels::Grape(_) => PipelineKind::Grape,
+            PipelineModels::Phenotype(_) => PipelineKind::Phenotype,
         }
     }
 
@@ -219,6 +228,14 @@ impl PipelineModels<'_> {
                 put(Slot::Detector, m.detector);
                 put(Slot::Segmenter, m.segmenter);
             }
+            PipelineModels::Phenotype(m) => {
+                let fruit_slot =
+                    if m.fruit.format == ModelFormat::Semantic { Slot::Segmenter } else { Slot::Detector };
+                put(fruit_slot, m.fruit);
+                if let Some(r) = m.ribbons {
+                    put(Slot::Detector, r);
+                }
+            }
         }
         out
     }
@@ -228,6 +245,7 @@ impl PipelineModels<'_> {
         match self {
             PipelineModels::Tomato(m) => m.detector,
             PipelineModels::Grape(m) => m.detector,
+            PipelineModels::Phenotype(m) => m.ribbons.unwrap_or(m.fruit),
         }
     }
 }
@@ -276,6 +294,7 @@ pub fn resolve_models<'a>(
     match kind {
         PipelineKind::Tomato => r.tomato(&choice).map(PipelineModels::Tomato),
         PipelineKind::Grape => r.grape(&choice).map(PipelineModels::Grape),
+        PipelineKind::Phenotype => r.phenotype(&choice).map(PipelineModels::Phenotype),
     }
 }
 
@@ -394,6 +413,36 @@ impl<'a> Resolver<'a> {
         }
         Ok(GrapeModels { detector: det, segmenter: seg })
     }
+
+    /// P5: fruit from a semantic segmenter (classes fruit and ribbon) or from a detector /
+    /// instance segmenter; with both, the detector gives the ribbons.
+    fn phenotype(&self, choice: &ModelChoice) -> Result<RowModels<'a>, ResolveError> {
+        let seg = self.lookup(Slot::Segmenter, choice.segmenter.as_deref())?;
+        if let Some(seg) = seg
+            && (seg.format != ModelFormat::Semantic || seg.role != ModelRole::SemanticSegmenter)
+        {
+            return Err(self.wrong(
+                Slot::Segmenter,
+                seg,
+                "a semantic segmenter (semantic) of fruit and ribbons",
+            ));
+        }
+        let det = match choice.detector {
+            Some(_) => Some(self.detector(
+                choice,
+                "a fruit or ribbon detector or instance segmenter (yolov8, yolov5, yolo-end2end, yolov8-seg, yolov8-pose or rtmdet)",
+            )?),
+            None => None,
+        };
+        match (seg, det) {
+            (Some(seg), det) => Ok(RowModels { fruit: seg, ribbons: det }),
+            (None, Some(det)) => Ok(RowModels { fruit: det, ribbons: None }),
+            (None, None) => Err(ResolveError::Missing {
+                pipeline: self.kind,
+                what: "a fruit model: a segmenter or a detector".to_string(),
+            }),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -460,6 +509,31 @@ mod tests {
         }
         let err = "apple-pie".parse::<PipelineKind>().expect_err("refused");
         assert!(err.contains("'tomato'") && err.contains("'grape'"), "{err}");
+    }
+
+    #[test]
+    fn phenotype_takes_fruit_from_the_segmenter_or_the_detector() {
+        let specs = repo();
+        let resolve = |c: ModelChoice| match resolve_models(
+            PipelineKind::Phenotype,
+            &specs,
+            Some(&c),
+            &ModelChoice::default(),
+        ) {
+            Ok(PipelineModels::Phenotype(m)) => Ok((m.fruit.name.clone(), m.ribbons.map(|r| r.name.clone()))),
+            Ok(other) => panic!("resolved {:?}", other.kind()),
+            Err(e) => Err(e),
+        };
+        assert_eq!(resolve(choice(None, None, Some("stem"))), Ok(("stem".into(), None)));
+        assert_eq!(resolve(choice(Some("seg"), None, None)), Ok(("seg".into(), None)));
+        assert_eq!(resolve(choice(Some("det"), None, Some("stem"))), Ok(("stem".into(), Some("det".into()))));
+        assert!(matches!(resolve(choice(None, None, Some("seg"))), Err(ResolveError::WrongModel { .. })));
+        assert!(matches!(resolve(choice(Some("kpt"), None, None)), Err(ResolveError::WrongModel { .. })));
+        assert!(matches!(resolve(ModelChoice::default()), Err(ResolveError::Missing { .. })));
+        assert!(matches!(
+            resolve(choice(None, Some("kpt"), Some("stem"))),
+            Err(ResolveError::UnusedSlot { .. })
+        ));
     }
 
     #[test]

@@ -26,12 +26,12 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use cutpose_core::formats::ModelSpec;
 use cutpose_core::phenotype::assemble::{RowParams, apply_harvest, correlate_weights};
 use cutpose_core::phenotype::chain::ChainParams;
 use cutpose_core::phenotype::fruit::FruitParams;
 use cutpose_core::phenotype::image::{ImageParams, RowModels};
 use cutpose_core::phenotype::names::FileNamePattern;
+use cutpose_core::pipeline::{ModelChoice, PipelineKind, PipelineModels};
 use cutpose_engine::OrtEngine;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
@@ -40,31 +40,6 @@ use crate::score::journal::Journal;
 use outputs::{HarvestSummary, ImageCounts};
 use records::ImageRecord;
 use rowrun::{RowConfig, RowRun};
-
-/// The models of `[pipelines.phenotype]`: the fruit model is the instance segmenter, else
-/// the semantic segmenter, else the detector; a detector next to a segmenter gives ribbons.
-fn row_models(engine: &OrtEngine) -> anyhow::Result<(ModelSpec, Option<ModelSpec>)> {
-    let repo = engine.repository();
-    let p = repo.pipeline("phenotype").context("the repository configures no [pipelines.phenotype]")?;
-    let spec = |name: &str| -> anyhow::Result<ModelSpec> {
-        repo.specs()
-            .into_iter()
-            .find(|s| s.name == name)
-            .cloned()
-            .with_context(|| format!("no model '{name}'"))
-    };
-    let fruit = p
-        .instance_segmenter
-        .clone()
-        .or_else(|| p.segmenter.clone())
-        .or_else(|| p.detector.clone())
-        .context("[pipelines.phenotype] names no instance_segmenter, segmenter or detector")?;
-    let ribbons = match (&p.detector, fruit.as_str()) {
-        (Some(d), f) if d != f => Some(spec(d)?),
-        _ => None,
-    };
-    Ok((spec(&fruit)?, ribbons))
-}
 
 struct Ctx<'a> {
     args: &'a PhenotypeArgs,
@@ -198,16 +173,13 @@ pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<Exit
     let engine = OrtEngine::open(&args.models, &opts)
         .with_context(|| format!("loading model repository {}", args.models.display()))?;
     engine.warm_up().context("warming up the models")?;
-    let (fruit_model, ribbon_model) = row_models(&engine)?;
-    let ctx = Ctx {
-        args: &args,
-        pattern,
-        slots,
-        engine: &engine,
-        models: RowModels { fruit: &fruit_model, ribbons: ribbon_model.as_ref() },
-        params,
-        config: row_config,
+    let catalog = crate::serve::catalog(&engine)?;
+    let models = match catalog.resolve(PipelineKind::Phenotype, &ModelChoice::default()) {
+        Ok(PipelineModels::Phenotype(m)) => m,
+        Ok(_) => anyhow::bail!("the resolver gave another pipeline's models"),
+        Err(e) => anyhow::bail!("{e}"),
     };
+    let ctx = Ctx { args: &args, pattern, slots, engine: &engine, models, params, config: row_config };
 
     let (mut pre, counts, mut analysed_now) = process_row(&ctx, &args.rowdir, &args.out, "pre")?;
     let harvest = match &args.post {

@@ -129,6 +129,9 @@ impl<'a> Pipeline<'a> {
                 }
                 Pipeline::Grape(models, nms, GrapeParams::default())
             }
+            PipelineModels::Phenotype(_) => {
+                anyhow::bail!("the phenotype pipeline scores whole rows: run `cutpose phenotype ROWDIR`")
+            }
         })
     }
 }
