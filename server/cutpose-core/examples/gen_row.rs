@@ -5,7 +5,6 @@
 //! repository root). Deterministic: the same bytes every time.
 
 #[path = "../tests/common/row.rs"]
-#[allow(dead_code)]
 mod row;
 
 use std::path::{Path, PathBuf};

@@ -81,7 +81,7 @@ pub fn register_row(
 ) -> anyhow::Result<RowRun> {
     let (mut images, skipped): (Vec<ImageRecord>, Vec<ImageRecord>) =
         records.into_iter().partition(|r| r.error.is_none());
-    images.sort_by(|a, b| (a.stop, a.slot).cmp(&(b.stop, b.slot)));
+    images.sort_by_key(|a| (a.stop, a.slot));
     let first = images.first().context("no image of the row could be analysed")?;
     let (w, h, focal, scale) = (first.width, first.height, first.focal_px, first.registration_scale);
     let geometry = RigGeometry {
