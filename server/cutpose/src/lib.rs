@@ -17,6 +17,7 @@
 //! - [`models_cmd`] — `models list` / `models check`.
 //! - [`score`] — batch scoring of image folders.
 //! - [`train_svm`] — `train-svm`: the colour classifier of pipeline P4 from labelled samples.
+//! - [`phenotype`] — `cutpose phenotype`: pipeline P5 over a greenhouse row's images.
 
 pub mod admission;
 pub mod budget;
@@ -29,6 +30,7 @@ pub mod input;
 pub mod kserve;
 pub mod metrics;
 pub mod models_cmd;
+pub mod phenotype;
 pub mod score;
 pub mod serve;
 pub mod service;

@@ -376,6 +376,11 @@ pub fn process_frame(
             obstacles = Some(out.obstacles);
             out.targets
         }
+        PipelineModels::Phenotype(_) => {
+            return Err(ServiceError::Invalid(
+                "the phenotype pipeline scores whole rows, not frames: run `cutpose phenotype ROWDIR`".into(),
+            ));
+        }
     };
     timings.add("total", start.elapsed().as_secs_f64() * 1e3);
     Ok(CutPoseResponse {

@@ -2,4 +2,5 @@
 
 pub mod accuracy;
 pub mod apple_scene;
+pub mod row;
 pub mod scene;
