@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 ///
 /// Unknown keys are refused when deserialising: a misspelt `depth_scale` must not fall back
 /// to its default silently.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CameraIntrinsics {
     /// Focal length along x, pixels.

@@ -75,7 +75,7 @@ impl Default for ServiceConfig {
 }
 
 /// Per-request options (the `options` part); unknown keys are refused.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RequestOptions {
     /// The pipeline to run (default tomato).
@@ -150,7 +150,7 @@ pub struct FrameRequest {
 }
 
 /// The answer to one frame.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct CutPoseResponse {
     /// Every target found.
     pub targets: Vec<Target>,

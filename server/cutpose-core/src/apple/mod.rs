@@ -177,7 +177,7 @@ pub enum FruitReason {
 }
 
 /// A fitted fruit as the API returns it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct FruitSphere {
     /// Centre, camera frame, metres.
     pub center: [f64; 3],

@@ -44,7 +44,7 @@ impl Default for OctreeParams {
 }
 
 /// An axis-aligned obstacle box, metres.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Obstacle {
     /// Lower corner, camera frame.
     pub min: [f64; 3],

@@ -59,7 +59,7 @@ pub use sphere::{RayPrior, Sphere, SphereFit, SphereFitParams, fit_sphere_algebr
 pub use stem::{FusedStem, StemFusionParams, fit_stem_points, fuse_stem};
 
 /// Which depth fusion lifts the keypoints (`depth_fusion = "sample" | "fit"`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum DepthFusion {
     /// Median depth of a small window at each keypoint (seed 003's method), kept for

@@ -21,7 +21,20 @@ use crate::phenotype::image::RowModels;
 
 /// The pipelines a frame can run through (`options.pipeline`, `score --pipeline`,
 /// `[pipelines.NAME]`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Default,
+    Serialize,
+    Deserialize,
+    utoipa::ToSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum PipelineKind {
     /// P1: detector → SimCC keypoints → 6D cut pose.

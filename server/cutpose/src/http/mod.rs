@@ -5,6 +5,7 @@
 //! - [`health`] — `/health/live`, `/health/ready`.
 //! - [`models`] — `GET /v1/models`, `GET /metrics`.
 //! - [`kserve`] — the KServe v2 / Open Inference Protocol under `/v2`.
+//! - [`openapi`] — the OpenAPI document of all of it, `GET /openapi.json`.
 //! - [`admit`] — the routes that run models are admitted before their body is read.
 //! - [`listener`] — serving the router on a listener (timeouts, connection slots).
 
@@ -14,6 +15,7 @@ mod health;
 pub mod kserve;
 pub mod listener;
 mod models;
+pub mod openapi;
 
 use std::time::Duration;
 
@@ -23,7 +25,7 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{MethodRouter, get, post};
-use serde_json::json;
+use serde::Serialize;
 
 use crate::error::ServiceError;
 use crate::service::Service;
@@ -37,6 +39,7 @@ fn routes() -> Vec<(&'static str, MethodRouter<Service>)> {
         ("/health/live", get(health::live)),
         ("/health/ready", get(health::ready)),
         ("/metrics", get(models::metrics)),
+        ("/openapi.json", get(openapi::document)),
         ("/v2", get(kserve::server_metadata)),
         ("/v2/health/live", get(kserve::live)),
         ("/v2/health/ready", get(kserve::ready)),
@@ -89,6 +92,19 @@ pub fn status_of(e: &ServiceError) -> StatusCode {
     }
 }
 
+/// The body of every error answer.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    /// What is wrong, for a person.
+    pub error: String,
+    /// The error kind, for a program ([`ServiceError::kind`]): `malformed_request`,
+    /// `payload_too_large`, `unsupported_media_type`, `invalid_input`, `not_found`,
+    /// `overloaded`, `unavailable` or `internal`.
+    #[serde(rename = "type")]
+    #[schema(example = "invalid_input")]
+    pub kind: String,
+}
+
 /// A [`ServiceError`] as an HTTP response: `{"error": …, "type": …}`, `Retry-After` when
 /// overloaded; internal details are logged, never sent.
 pub struct HttpError(pub ServiceError);
@@ -105,7 +121,7 @@ impl IntoResponse for HttpError {
         if let ServiceError::Internal(detail) = &self.0 {
             tracing::error!(%detail, "internal error");
         }
-        let body = json!({"error": self.0.to_string(), "type": self.0.kind()});
+        let body = ErrorBody { error: self.0.to_string(), kind: self.0.kind().to_string() };
         let mut resp = (status, axum::Json(body)).into_response();
         if matches!(self.0, ServiceError::Overloaded(_) | ServiceError::Unavailable(_)) {
             resp.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
