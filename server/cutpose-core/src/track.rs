@@ -29,7 +29,7 @@
 use nalgebra::Point3;
 
 use crate::grape::temporal::DEFAULT_WINDOW_FRAMES;
-use crate::grape::{GrapeMethod, MultiFrameSelector};
+use crate::grape::{GrapeMethod, GrapeSupport, MultiFrameSelector};
 use crate::temporal::{DEFAULT_DT_S, DEFAULT_TAU_S, LowPass};
 
 /// Gates and time constants of a [`Tracker`].
@@ -126,6 +126,9 @@ pub struct Observation {
     /// of its points; [`MultiFrameSelector`]) before the low-pass; other targets are
     /// filtered as they come.
     pub grape_method: Option<GrapeMethod>,
+    /// How well the grape point is supported ([`GrapeSupport::of_target`]); the selection
+    /// prefers reliable, well-supported points. `None`: unknown, taken as reliable.
+    pub grape_support: Option<GrapeSupport>,
 }
 
 /// What the tracker says about one observation.
@@ -299,7 +302,7 @@ impl Tracker {
                     track.frames_seen = track.frames_seen.saturating_add(1);
                     track.last_seen_s = now;
                     track.bbox = obs.bbox;
-                    Self::feed(track, point, obs.grape_method, now, max_unseen);
+                    Self::feed(track, point, obs.grape_method.zip(Some(obs.grape_support)), now, max_unseen);
                     Self::estimate(track, point, now, false)
                 }
                 None => {
@@ -318,7 +321,13 @@ impl Tracker {
                         matched_last_frame: true,
                     };
                     self.next_id += 1;
-                    Self::feed(&mut track, point, obs.grape_method, now, max_unseen);
+                    Self::feed(
+                        &mut track,
+                        point,
+                        obs.grape_method.zip(Some(obs.grape_support)),
+                        now,
+                        max_unseen,
+                    );
                     let e = Self::estimate(&track, point, now, true);
                     new_tracks.push(track);
                     e
@@ -341,13 +350,13 @@ impl Tracker {
     fn feed(
         track: &mut Track,
         point: Option<[f64; 3]>,
-        method: Option<GrapeMethod>,
+        method: Option<(GrapeMethod, Option<GrapeSupport>)>,
         now: f64,
         max_gap_s: f64,
     ) {
         let point = match method {
-            Some(m) => {
-                track.selector.push(point.map(|p| (m, Point3::from(p))));
+            Some((m, support)) => {
+                track.selector.push_supported(point.map(|p| (m, Point3::from(p))), support);
                 track.selector.select().map(|s| [s.point.x, s.point.y, s.point.z]).or(point)
             }
             None => point,
@@ -391,11 +400,18 @@ mod tests {
             bbox: [u, 100.0, u + 40.0, 160.0],
             point: Some([x, 0.0, 0.5]),
             grape_method: None,
+            grape_support: None,
         }
     }
 
     fn boxed(u: f64) -> Observation {
-        Observation { class_id: 0, bbox: [u, 100.0, u + 40.0, 160.0], point: None, grape_method: None }
+        Observation {
+            class_id: 0,
+            bbox: [u, 100.0, u + 40.0, 160.0],
+            point: None,
+            grape_method: None,
+            grape_support: None,
+        }
     }
 
     #[test]

@@ -170,6 +170,8 @@ pub struct RegionDepth {
     pub point_in_camera: Point3<f64>,
     /// Mean pixel of the band, `[u, v]`.
     pub band_centroid_px: [f64; 2],
+    /// RMS distance of the band's 3D points from their mean, metres.
+    pub band_spread_m: f64,
 }
 
 /// The statistic of a region's pixels (those without depth are ignored).
@@ -187,20 +189,24 @@ pub fn region_depth(
         other => other,
     })?;
     let (mut sx, mut sy, mut su, mut sv, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
+    let mut sq = 0.0;
     for s in samples.iter().filter(|s| z.in_band(s.z_m)) {
         let p = camera.deproject(f64::from(s.u_px), f64::from(s.v_px), s.z_m);
         sx += p.x;
         sy += p.y;
+        sq += p.x * p.x + p.y * p.y + (s.z_m - z.z_m).powi(2);
         su += f64::from(s.u_px);
         sv += f64::from(s.v_px);
         n += 1;
     }
     // `n` equals `z.band_count` ≥ 1: the band was built from these very values.
     let n = n.max(1) as f64;
+    let (mx, my) = (sx / n, sy / n);
     Ok(RegionDepth {
         z,
-        point_in_camera: Point3::new(sx / n, sy / n, z.z_m),
+        point_in_camera: Point3::new(mx, my, z.z_m),
         band_centroid_px: [su / n, sv / n],
+        band_spread_m: (sq / n - mx * mx - my * my).max(0.0).sqrt(),
     })
 }
 

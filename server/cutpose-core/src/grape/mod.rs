@@ -23,18 +23,22 @@
 //! - [`depth_stats`] — hole-filled depth and the region depth statistic.
 //! - [`fallback`] — grape-only, outlier removal, Euclidean clustering, near branch.
 //! - [`orientation`] — principal axis of the stem points.
+//! - [`plausible`] — whether a segmented region can be this cluster's stem.
 //! - [`temporal`] — multi-frame selection and the low-pass filter.
 //! - [`synthetic`] — the planted colour segmenter as a fake engine and synthetic scenes
 //!   (tests, benchmark).
+//! - [`vineyard`] — rendered vineyard scenes with known stems (tests, accuracy example).
 
 pub mod depth_stats;
 pub mod fallback;
 pub mod orientation;
+pub mod plausible;
 pub mod regions;
 pub mod roi;
 pub mod segment;
 pub mod synthetic;
 pub mod temporal;
+pub mod vineyard;
 
 use std::time::Instant;
 
@@ -55,7 +59,7 @@ use regions::{Region, RegionVerdict};
 use roi::Roi;
 use segment::{LabelMap, SegClasses};
 
-pub use temporal::{LowPass, MultiFrameSelector, Selection};
+pub use temporal::{GrapeSupport, LowPass, MultiFrameSelector, Selection};
 
 /// The class name targets of this pipeline carry (the caller may overwrite it with the
 /// detector's own name for the class).
@@ -126,6 +130,12 @@ pub struct GrapeParams {
     pub max_angle_from_vertical_deg: f64,
     /// Fewest pixels of a cut-point region (image pixels; 1 keeps every region).
     pub min_stem_region_px: usize,
+    /// Width of the cluster's upper-centre band, as a fraction of the box width (0.5): its
+    /// top is the cluster's top point, and a stem region must reach within its half-width
+    /// of that point ([`regions::upper_centre_top`], [`plausible`]).
+    pub top_band_fraction: f64,
+    /// A segmented cut point whose depth band holds fewer pixels is flagged unreliable (10).
+    pub min_support_px: usize,
     /// Statistical outlier removal: neighbours per point.
     pub sor_k: usize,
     /// Statistical outlier removal: points beyond mean + ratio·std are dropped.
@@ -158,6 +168,8 @@ impl Default for GrapeParams {
             grape_only_behind_m: 0.045,
             max_angle_from_vertical_deg: 45.0,
             min_stem_region_px: 1,
+            top_band_fraction: 0.5,
+            min_support_px: 10,
             sor_k: 10,
             sor_std_ratio: 2.0,
             cluster_tolerance_m: 0.01,
@@ -206,6 +218,9 @@ impl GrapeParams {
             if !v.is_finite() {
                 return bad(&format!("{name} must be finite, got {v}"));
             }
+        }
+        if !(self.top_band_fraction > 0.0 && self.top_band_fraction <= 1.0) {
+            return bad(&format!("top_band_fraction must be in (0, 1], got {}", self.top_band_fraction));
         }
         if self.depth_min_m >= self.depth_max_m {
             return bad("depth_min_m must be below depth_max_m");
@@ -422,6 +437,8 @@ struct Context<'a> {
 struct Cluster {
     depth: Option<RegionDepth>,
     top_px: [f64; 2],
+    /// What a stem region is checked against ([`plausible`]).
+    bounds: plausible::ClusterBounds,
 }
 
 /// A cut point found by one method, before the pose is built.
@@ -431,6 +448,10 @@ struct Found {
     /// Measured stem direction (segmented only).
     direction: Option<Vector3<f64>>,
     support_px: usize,
+    /// One-sigma uncertainty of `point`, metres.
+    position_std_m: f64,
+    /// Why a robot should not trust this point, if it should not.
+    unreliable: Option<String>,
 }
 
 impl Context<'_> {
@@ -451,7 +472,8 @@ impl Context<'_> {
         };
         extra.insert("cluster_source".into(), json!(cluster_source));
         extra.insert("cluster_pixels".into(), json!(cluster_px.len()));
-        let cluster = self.cluster(det, &cluster_px, cluster_source == "box");
+        let cell_px = roi.side_px as f64 / map.width.max(1) as f64;
+        let cluster = self.cluster(det, &cluster_px, cluster_source == "box", cell_px);
         if let Some(d) = &cluster.depth {
             extra.insert("cluster_z_m".into(), num(d.z.z_m));
             extra.insert("cluster_x_m".into(), num(d.point_in_camera.x));
@@ -494,21 +516,27 @@ impl Context<'_> {
         };
         let behind_limit = cluster.depth.as_ref().map(|d| d.z.z_m + p.max_behind_cluster_m);
         let mut notes: Vec<String> = Vec::new();
-        let mut found = self.segmented(geo, &stems, &order, behind_limit, extra, &mut notes);
+        let mut found = self.segmented(geo, &stems, &order, &cluster, extra, &mut notes);
 
         // 2. Grape & branch, 3. grape-only: both need the cluster's depth.
         match (&cluster.depth, found.is_none()) {
             (None, true) => notes.push("no valid depth on the grape cluster: no fallback".into()),
             (Some(cd), true) => {
                 let top = geo.camera.deproject(cluster.top_px[0], cluster.top_px[1], cd.z.z_m);
+                let lateral_m = cluster.bounds.max_gap_px * cd.z.z_m / geo.camera.fx;
                 found = match self.classes.branch {
-                    Some(branch) => self.grape_branch(geo, &labels, &rect, branch, &top, behind_limit, extra),
+                    Some(branch) => {
+                        self.grape_branch(geo, &labels, &rect, branch, &top, behind_limit, lateral_m, extra)
+                    }
                     None => {
                         notes.push("the segmenter has no branch class".into());
                         None
                     }
                 };
                 if found.is_none() {
+                    // Where along the top band the stem is, how far above and behind: each
+                    // a guess uniform over its span (σ = span/√3 for a half-span).
+                    let spans = [lateral_m, p.grape_only_up_m, p.grape_only_behind_m];
                     found = Some(Found {
                         method: GrapeMethod::GrapeOnly,
                         point: fallback::grape_only_cut_point(
@@ -520,6 +548,8 @@ impl Context<'_> {
                         ),
                         direction: None,
                         support_px: cd.z.band_count,
+                        position_std_m: (spans.iter().map(|s| s * s).sum::<f64>() / 3.0).sqrt(),
+                        unreliable: Some("estimated from the cluster alone: its stem was not seen".into()),
                     });
                 }
             }
@@ -535,7 +565,8 @@ impl Context<'_> {
     }
 
     /// The cluster's depth statistic and top pixel (module docs of `fallback`).
-    fn cluster(&self, det: &Detection, pixels: &[(u32, u32)], from_box: bool) -> Cluster {
+    fn cluster(&self, det: &Detection, pixels: &[(u32, u32)], from_box: bool, cell_px: f64) -> Cluster {
+        let half_band_px = 0.5 * self.params.top_band_fraction * f64::from(det.bbox.width());
         let depth = self.geometry.as_ref().and_then(|g| {
             let samples = g.sampler.samples(pixels);
             region_depth(&samples, pixels.len(), &g.camera, &self.depth_params).ok().map(|d| (d, samples))
@@ -544,18 +575,29 @@ impl Context<'_> {
             let (cx, _) = det.bbox.center();
             [f64::from(cx), f64::from(det.bbox.y1.max(0.0))]
         } else {
-            match &depth {
+            let windowed: Vec<(u32, u32)> = match &depth {
                 Some((d, samples)) => {
-                    topmost(samples.iter().filter(|s| d.z.in_window(s.z_m)).map(|s| (s.u_px, s.v_px)))
+                    samples.iter().filter(|s| d.z.in_window(s.z_m)).map(|s| (s.u_px, s.v_px)).collect()
                 }
-                None => topmost(pixels.iter().copied()),
-            }
-            .unwrap_or_else(|| {
+                None => pixels.to_vec(),
+            };
+            regions::upper_centre_top(&windowed, half_band_px).unwrap_or_else(|| {
                 let (cx, _) = det.bbox.center();
                 [f64::from(cx), f64::from(det.bbox.y1)]
             })
         };
-        Cluster { depth: depth.map(|(d, _)| d), top_px }
+        let metric = self.geometry.as_ref().zip(depth.as_ref()).map(|(g, (d, _))| {
+            let z = d.z.z_m;
+            let side_px = f64::from(det.bbox.width().max(det.bbox.height()));
+            plausible::MetricBounds {
+                z_m: z,
+                top_m: g.camera.deproject(top_px[0], top_px[1], z),
+                half_width_m: 0.5 * f64::from(det.bbox.width()) * z / g.camera.fx,
+                size_m: side_px * z / g.camera.fx,
+            }
+        });
+        let bounds = plausible::ClusterBounds { top_px, max_gap_px: half_band_px + cell_px, metric };
+        Cluster { depth: depth.map(|(d, _)| d), top_px, bounds }
     }
 
     fn segmented(
@@ -563,11 +605,13 @@ impl Context<'_> {
         geo: &Geometry,
         stems: &[Region],
         order: &[usize],
-        behind_limit: Option<f64>,
+        cluster: &Cluster,
         extra: &mut Map<String, Value>,
         notes: &mut Vec<String>,
     ) -> Option<Found> {
         let p = self.params;
+        let behind_limit = cluster.depth.as_ref().map(|d| d.z.z_m + p.max_behind_cluster_m);
+        let bounds = &cluster.bounds;
         if order.is_empty() {
             notes.push(if stems.is_empty() {
                 "no cut point segmented".into()
@@ -576,6 +620,7 @@ impl Context<'_> {
             });
             return None;
         }
+        let mut rejected: Vec<plausible::Implausible> = Vec::new();
         for &i in order {
             let region = &stems[i];
             let samples: Vec<PixelDepth> = geo
@@ -584,9 +629,12 @@ impl Context<'_> {
                 .into_iter()
                 .filter(|s| behind_limit.is_none_or(|l| s.z_m <= l))
                 .collect();
-            let Ok(rd) = region_depth(&samples, region.len(), &geo.camera, &self.depth_params) else {
+            let rd = region_depth(&samples, region.len(), &geo.camera, &self.depth_params).ok();
+            if let Err(why) = plausible::check(region, rd.as_ref().map(|d| &d.point_in_camera), bounds) {
+                rejected.push(why);
                 continue;
-            };
+            }
+            let Some(rd) = rd else { continue };
             let points: Vec<Point3<f64>> = samples
                 .iter()
                 .filter(|s| rd.z.in_window(s.z_m))
@@ -594,29 +642,90 @@ impl Context<'_> {
                 .collect();
             // The ray-anchored fit of the fusion stage (image direction from the region's 2D
             // axis, tilt from depth); the 3D principal axis when the region is too round.
-            let direction = crate::fusion::fit_stem_points(
+            let fused = crate::fusion::fit_stem_points(
                 &geo.camera,
                 &points,
                 &region.pixels,
                 &crate::fusion::StemFusionParams::default(),
-            )
-            .map(|s| s.direction)
-            .or_else(|| {
+            );
+            let direction = fused.as_ref().map(|s| s.direction).or_else(|| {
                 orientation::stem_direction(&points, p.min_orientation_points, p.min_stem_elongation)
                     .map(|a| a.direction)
             });
+            // Where along the stem: seed 001's band (its pixels' mean); how deep: the stem's
+            // line fitted through all its depth pixels, where the band's mean ray meets it
+            // (the band's own mean leans on a 2 mm mode bin, a few millimetres off under 1 %
+            // depth noise on a stem of a hundred pixels).
+            let on_line = fused.as_ref().and_then(|s| {
+                let [u, v] = rd.band_centroid_px;
+                point_on_line_nearest_ray(&geo.camera, u, v, &s.centroid, &s.direction)
+            });
+            extra.insert(
+                "stem_band_point_m".into(),
+                nums(&[rd.point_in_camera.x, rd.point_in_camera.y, rd.point_in_camera.z]),
+            );
+            let point = on_line.unwrap_or(rd.point_in_camera);
             extra.insert("stem_pixels".into(), json!(region.len()));
             extra.insert("stem_depth_pixels".into(), json!(samples.len()));
             extra.insert("stem_centroid_px".into(), nums(&region.centroid_px));
+            let support_px = rd.z.band_count;
+            // Across the stem (along it any point cuts): the standard error of the fitted
+            // line's position, from the stem points' RMS distance to it; without a line, the
+            // band mean's standard error with the depth bin's quantisation.
+            let position_std_m = match (&fused, on_line) {
+                (Some(s), Some(_)) => {
+                    let ms: f64 = points
+                        .iter()
+                        .map(|q| {
+                            let d = q - s.centroid;
+                            (d - s.direction * d.dot(&s.direction)).norm_squared()
+                        })
+                        .sum::<f64>()
+                        / points.len().max(1) as f64;
+                    (ms / points.len().max(1) as f64).sqrt()
+                }
+                _ => (rd.band_spread_m.powi(2) / support_px.max(1) as f64 + p.depth_bin_m.powi(2) / 12.0)
+                    .sqrt(),
+            };
+            let unreliable = (support_px < p.min_support_px)
+                .then(|| format!("{support_px} depth pixels on the stem (fewer than {})", p.min_support_px));
+            Self::note_rejected(&rejected, extra, notes);
             return Some(Found {
                 method: GrapeMethod::Segmented,
-                point: rd.point_in_camera,
+                point,
                 direction,
-                support_px: rd.z.band_count,
+                support_px,
+                position_std_m,
+                unreliable,
             });
         }
-        notes.push(format!("no valid depth on the {} segmented cut-point region(s)", order.len()));
+        Self::note_rejected(&rejected, extra, notes);
+        if rejected.len() < order.len() {
+            notes.push(format!(
+                "no valid depth on {} segmented cut-point region(s)",
+                order.len() - rejected.len()
+            ));
+        }
         None
+    }
+
+    /// Says which segmented regions were not this cluster's stem, and why.
+    fn note_rejected(
+        rejected: &[plausible::Implausible],
+        extra: &mut Map<String, Value>,
+        notes: &mut Vec<String>,
+    ) {
+        if rejected.is_empty() {
+            return;
+        }
+        let mut counts = Map::new();
+        for r in rejected {
+            let n = counts.get(r.key()).and_then(Value::as_u64).unwrap_or(0);
+            counts.insert(r.key().into(), json!(n + 1));
+        }
+        extra.insert("stem_regions_implausible".into(), Value::Object(counts));
+        let whys: Vec<String> = rejected.iter().map(ToString::to_string).collect();
+        notes.push(format!("segmented region(s) not this cluster's stem: {}", whys.join(", ")));
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -628,6 +737,7 @@ impl Context<'_> {
         branch_class: u8,
         top: &Point3<f64>,
         behind_limit: Option<f64>,
+        lateral_m: f64,
         extra: &mut Map<String, Value>,
     ) -> Option<Found> {
         let p = self.params;
@@ -663,11 +773,17 @@ impl Context<'_> {
         let near = candidates.get(best?)?;
         extra.insert("near_branch_m".into(), nums(&near.nearest_m));
         extra.insert("cluster_top_m".into(), nums(&[top.x, top.y, top.z]));
+        let point = fallback::grape_branch_cut_point(near, top);
+        // The stem runs somewhere from the top band to the near branch: half its span along
+        // it and the band's half-width across, each uniform (σ = half-span/√3).
+        let along = (point - top).norm();
         Some(Found {
             method: GrapeMethod::GrapeBranch,
-            point: fallback::grape_branch_cut_point(near, top),
+            point,
             direction: None,
             support_px: near.points,
+            position_std_m: ((along * along + lateral_m * lateral_m) / 3.0).sqrt(),
+            unreliable: Some("estimated from the cluster and the near branch: its stem was not seen".into()),
         })
     }
 
@@ -696,11 +812,16 @@ impl Context<'_> {
         }
         let mut pose = CutPose::new(&found.point, &rotation, found.method.as_str());
         pose.support_px = Some(found.support_px);
+        pose.position_std_m = Some(found.position_std_m);
         let px =
             camera.project(&found.point).map(|(u, v)| [u, v]).filter(|p| p.iter().all(|v| v.is_finite()));
         let extra = &mut target.extra;
         extra.insert("method".into(), json!(found.method.as_str()));
         extra.insert("orientation".into(), json!(orientation));
+        extra.insert("unreliable".into(), json!(found.unreliable.is_some()));
+        if let Some(why) = &found.unreliable {
+            notes.insert(0, format!("unreliable: {why}"));
+        }
         if let Some(px) = px {
             extra.insert("cut_point_px".into(), nums(&px));
         }
@@ -714,26 +835,32 @@ impl Context<'_> {
     }
 }
 
+/// The point of the line `centroid + t·direction` nearest the ray through pixel `(u, v)`;
+/// `None` when the line runs along the ray or the point is not in front of the camera.
+fn point_on_line_nearest_ray(
+    camera: &CameraIntrinsics,
+    u: f64,
+    v: f64,
+    centroid: &Point3<f64>,
+    direction: &Vector3<f64>,
+) -> Option<Point3<f64>> {
+    let ray = Vector3::new((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0).normalize();
+    let c = centroid.coords;
+    // Closest points of s·ray and c + t·direction.
+    let (b, d, e) = (ray.dot(direction), ray.dot(&c), direction.dot(&c));
+    let denom = 1.0 - b * b * (1.0 / direction.norm_squared());
+    if denom.abs() < 1e-9 {
+        return None;
+    }
+    let t = (b * d - e) / direction.norm_squared() / denom;
+    let q = centroid + direction * t;
+    (q.z > 0.0 && q.iter().all(|x| x.is_finite())).then_some(q)
+}
+
 /// A label image of the same size, all 1: every pixel of the ROI (used with a box filter to
 /// get the box's pixels when no grape was segmented in it).
 fn box_labels(labels: &image::GrayImage) -> image::GrayImage {
     image::GrayImage::from_pixel(labels.width(), labels.height(), image::Luma([1]))
-}
-
-/// The topmost row's mean pixel `[u, v]` of a pixel set.
-fn topmost(pixels: impl Iterator<Item = (u32, u32)>) -> Option<[f64; 2]> {
-    let mut best: Option<(u32, f64, usize)> = None;
-    for (u, v) in pixels {
-        match &mut best {
-            Some((bv, su, n)) if v == *bv => {
-                *su += f64::from(u);
-                *n += 1;
-            }
-            Some((bv, _, _)) if v > *bv => {}
-            _ => best = Some((v, f64::from(u), 1)),
-        }
-    }
-    best.map(|(v, su, n)| [su / n as f64, f64::from(v)])
 }
 
 #[cfg(test)]

@@ -100,6 +100,42 @@ pub fn class_regions(labels: &GrayImage, rect: &PixelRect, class: u8) -> Vec<Reg
     regions.into_iter().filter(|p| !p.is_empty()).map(Region::new).collect()
 }
 
+/// The cluster's top point, robust to shoulders: the top of its **upper-centre band**.
+///
+/// The band is the cluster's columns within `half_width_px` of its median column; each of
+/// those columns has a topmost pixel, and the top point is `[median column, median of those
+/// topmost rows]`. A shoulder berry that rises above the stem's attachment point beside it
+/// owns a few columns at most, so it moves neither median (seed 001 takes "the top point of
+/// the grape bunch region"; the topmost pixel itself sits on the shoulder, 30–40 px off the
+/// stem on wide-shouldered clusters, issue 19). `None` for an empty set.
+pub fn upper_centre_top(pixels: &[(u32, u32)], half_width_px: f64) -> Option<[f64; 2]> {
+    let mut us: Vec<u32> = pixels.iter().map(|p| p.0).collect();
+    if us.is_empty() {
+        return None;
+    }
+    us.sort_unstable();
+    let centre = f64::from(us[us.len() / 2]);
+    let mut tops: std::collections::BTreeMap<u32, u32> = std::collections::BTreeMap::new();
+    for &(u, v) in pixels {
+        if (f64::from(u) - centre).abs() <= half_width_px.max(0.5) {
+            tops.entry(u).and_modify(|t| *t = (*t).min(v)).or_insert(v);
+        }
+    }
+    let mut rows: Vec<u32> = tops.into_values().collect();
+    rows.sort_unstable();
+    let row = *rows.get(rows.len() / 2)?;
+    Some([centre, f64::from(row)])
+}
+
+/// The smallest image distance from any pixel of `region` to `point_px`.
+pub fn nearest_distance_px(region: &Region, point_px: [f64; 2]) -> f64 {
+    region
+        .pixels
+        .iter()
+        .map(|&(u, v)| (f64::from(u) - point_px[0]).hypot(f64::from(v) - point_px[1]))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// The angle (degrees, 0–180) between vertical-up in the image (−v) and the line from
 /// `from_px` to `to_px`; 0 when the points coincide.
 pub fn angle_from_vertical_deg(from_px: [f64; 2], to_px: [f64; 2]) -> f64 {
@@ -208,6 +244,19 @@ mod tests {
         let b = BBox { x1: 6.0, y1: 0.0, x2: 7.0, y2: 5.5 };
         assert_eq!(class_pixels(&labels, &rect, 1, Some(&b)), vec![(6, 5), (7, 5)]);
         assert_eq!(class_pixels(&labels, &rect, 1, None).len(), 6);
+    }
+
+    #[test]
+    fn upper_centre_top_ignores_a_shoulder() {
+        // A body 21 columns wide (u 10..=30) topped at row 50, and a shoulder of 3 columns
+        // (u 18..=20, inside the band) rising to row 40; the topmost pixel is on the shoulder.
+        let mut px: Vec<(u32, u32)> = (10..=30).flat_map(|u| (50..60).map(move |v| (u, v))).collect();
+        px.extend((18..=20).flat_map(|u| (40..50).map(move |v| (u, v))));
+        let top = upper_centre_top(&px, 5.0).expect("top");
+        assert_eq!(top, [20.0, 50.0]);
+        assert!(upper_centre_top(&[], 5.0).is_none());
+        let r = Region::new(vec![(20, 30), (20, 35)]);
+        assert!((nearest_distance_px(&r, [20.0, 50.0]) - 15.0).abs() < 1e-12);
     }
 
     #[test]

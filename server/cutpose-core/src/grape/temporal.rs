@@ -12,6 +12,7 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 use super::{GrapeMethod, GrapeResult};
+use crate::target::Target;
 
 /// Sampling period used when timestamps are missing or not increasing, seconds (30 Hz).
 pub const DEFAULT_PERIOD_S: f64 = 0.033;
@@ -115,6 +116,34 @@ pub struct Selection {
     pub frames: usize,
 }
 
+/// How well one frame's cut point is supported: its depth pixels (`cut_pose.support_px`) and
+/// whether the pipeline flagged it unreliable (`extra.unreliable`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct GrapeSupport {
+    /// Depth pixels behind the point.
+    pub support_px: usize,
+    /// Whether the point was not flagged unreliable.
+    pub reliable: bool,
+}
+
+impl GrapeSupport {
+    /// The support of a grape target's cut pose, if it has one (a target without the
+    /// `unreliable` flag counts as reliable).
+    pub fn of_target(target: &Target) -> Option<Self> {
+        let pose = target.cut_pose.as_ref()?;
+        let unreliable = target.extra.get("unreliable").and_then(serde_json::Value::as_bool).unwrap_or(false);
+        Some(Self { support_px: pose.support_px.unwrap_or(0), reliable: !unreliable })
+    }
+}
+
+/// One frame's point for the selector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Observed {
+    method: GrapeMethod,
+    point: Point3<f64>,
+    support: Option<GrapeSupport>,
+}
+
 /// Chooses the cut point of one target over the last N frames (default 8).
 ///
 /// Seed 001: "the selection process is performed over 8 frames rather than a single frame
@@ -125,11 +154,17 @@ pub struct Selection {
 /// returns the **per-axis median** of that method's points over the window, so one bad
 /// frame does not move the answer. Frames without a point still count towards the window,
 /// so a target that stops being seen ages out after N frames.
+///
+/// Well-supported points are preferred (issue 19): the choice is first made among the
+/// frames whose point was not flagged unreliable, and only when none of those has enough
+/// votes among all; within the chosen method the median is taken over its better-supported
+/// half (points with at least the median `support_px` of that method's points), so a frame
+/// where little of the stem was seen does not pull the answer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MultiFrameSelector {
     window_frames: usize,
     min_votes: usize,
-    history: VecDeque<Option<(GrapeMethod, Point3<f64>)>>,
+    history: VecDeque<Option<Observed>>,
 }
 
 impl Default for MultiFrameSelector {
@@ -169,24 +204,58 @@ impl MultiFrameSelector {
     /// Adds one frame's outcome for this target: the method and point, or `None`. Non-finite
     /// points count as `None`.
     pub fn push(&mut self, observation: Option<(GrapeMethod, Point3<f64>)>) {
+        self.push_supported(observation, None);
+    }
+
+    /// Adds one frame's outcome with its support (`None`: unknown, taken as reliable).
+    pub fn push_supported(
+        &mut self,
+        observation: Option<(GrapeMethod, Point3<f64>)>,
+        support: Option<GrapeSupport>,
+    ) {
         if self.history.len() == self.window_frames {
             self.history.pop_front();
         }
-        self.history.push_back(observation.filter(|(_, p)| p.iter().all(|v| v.is_finite())));
+        self.history.push_back(
+            observation.filter(|(_, p)| p.iter().all(|v| v.is_finite())).map(|(method, point)| Observed {
+                method,
+                point,
+                support,
+            }),
+        );
     }
 
     /// Adds one frame's result for this target.
     pub fn push_result(&mut self, result: &GrapeResult) {
-        self.push(result.method.zip(result.cut_point));
+        self.push_supported(result.method.zip(result.cut_point), GrapeSupport::of_target(&result.target));
     }
 
     /// The choice over the window, or `None` when no method has enough votes.
     pub fn select(&self) -> Option<Selection> {
-        let method = GrapeMethod::BY_PRIORITY.into_iter().find(|m| {
-            self.history.iter().filter(|o| o.is_some_and(|(om, _)| om == *m)).count() >= self.min_votes
-        })?;
-        let points: Vec<Point3<f64>> =
-            self.history.iter().filter_map(|o| o.filter(|(m, _)| *m == method).map(|(_, p)| p)).collect();
+        let reliable = |o: &Observed| o.support.is_none_or(|s| s.reliable);
+        let all: Vec<Observed> = self.history.iter().flatten().copied().collect();
+        let good: Vec<Observed> = all.iter().copied().filter(reliable).collect();
+        let pick = |pool: &[Observed]| {
+            GrapeMethod::BY_PRIORITY
+                .into_iter()
+                .find(|m| pool.iter().filter(|o| o.method == *m).count() >= self.min_votes)
+        };
+        let (pool, method) = match pick(&good) {
+            Some(m) => (good, m),
+            None => {
+                let m = pick(&all)?;
+                (all, m)
+            }
+        };
+        let mine: Vec<Observed> = pool.into_iter().filter(|o| o.method == method).collect();
+        let mut supports: Vec<usize> = mine.iter().map(|o| o.support.map_or(0, |s| s.support_px)).collect();
+        supports.sort_unstable();
+        let floor = supports[(supports.len() - 1) / 2];
+        let points: Vec<Point3<f64>> = mine
+            .iter()
+            .filter(|o| o.support.is_none_or(|s| s.support_px >= floor))
+            .map(|o| o.point)
+            .collect();
         let median = |axis: usize| {
             let mut v: Vec<f64> = points.iter().map(|p| p[axis]).collect();
             v.sort_unstable_by(f64::total_cmp);
@@ -196,7 +265,7 @@ impl MultiFrameSelector {
         Some(Selection {
             method,
             point: Point3::new(median(0), median(1), median(2)),
-            votes: points.len(),
+            votes: mine.len(),
             frames: self.history.len(),
         })
     }
@@ -272,6 +341,29 @@ mod tests {
         assert!(close(sel.point.x, 3.0));
         s.push(Some((GrapeMethod::Segmented, p(2.0))));
         assert!(close(s.select().expect("selection").point.x, 2.5), "even count: mean of the middle two");
+    }
+
+    #[test]
+    fn selector_prefers_reliable_and_well_supported_points() {
+        let mut s = MultiFrameSelector::default();
+        let p = |x: f64| Point3::new(x, 0.0, 0.5);
+        let sup = |n: usize, reliable: bool| Some(GrapeSupport { support_px: n, reliable });
+        // An unreliable segmented point loses to a reliable grape & branch one.
+        s.push_supported(Some((GrapeMethod::Segmented, p(9.0))), sup(4, false));
+        s.push_supported(Some((GrapeMethod::GrapeBranch, p(5.0))), sup(200, true));
+        assert_eq!(s.select().expect("selection").method, GrapeMethod::GrapeBranch);
+        // Reliable segmented points: the median of the better-supported half (60, 80, 90).
+        s.push_supported(Some((GrapeMethod::Segmented, p(1.0))), sup(80, true));
+        s.push_supported(Some((GrapeMethod::Segmented, p(7.0))), sup(12, true));
+        s.push_supported(Some((GrapeMethod::Segmented, p(2.0))), sup(90, true));
+        s.push_supported(Some((GrapeMethod::Segmented, p(3.0))), sup(60, true));
+        let sel = s.select().expect("selection");
+        assert_eq!((sel.method, sel.votes), (GrapeMethod::Segmented, 4));
+        assert!(close(sel.point.x, 2.0), "{}", sel.point.x);
+        // Only unreliable points: still a selection, from all of them.
+        let mut u = MultiFrameSelector::default();
+        u.push_supported(Some((GrapeMethod::GrapeOnly, p(4.0))), sup(50, false));
+        assert_eq!(u.select().expect("selection").method, GrapeMethod::GrapeOnly);
     }
 
     #[test]

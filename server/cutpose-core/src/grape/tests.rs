@@ -34,6 +34,20 @@ fn assert_near(got: &Point3<f64>, want: &Point3<f64>, tol_m: f64) {
     );
 }
 
+/// The cut point of a painted (flat) stem `width_px` wide whose surface centre is
+/// `surface`: X and Y within 2 mm of it, Z from the surface to the axis of a round stem as
+/// wide (the segmented point lies on the fitted stem axis, behind the surface seen).
+fn assert_on_axis(got: &Point3<f64>, surface: &Point3<f64>, width_px: f64) {
+    let radius_m = 0.5 * width_px * surface.z / scene_camera().fx;
+    let err = got - surface;
+    assert!(
+        err.x.abs() <= 2.0 * MM && err.y.abs() <= 2.0 * MM && err.z >= -MM && err.z <= radius_m + 1.0 * MM,
+        "got {got:?}, surface {surface:?}, radius {:.1} mm, error {:.2?} mm",
+        radius_m / MM,
+        err.iter().map(|e| e / MM).collect::<Vec<_>>()
+    );
+}
+
 fn check_target_is_clean(r: &GrapeResult) {
     let pose = r.target.cut_pose.as_ref().expect("pose");
     assert!(pose.is_finite());
@@ -48,7 +62,7 @@ fn segmented_stem_gives_the_stem_centre() {
     // Analytic: the mean of the stem's pixels at the stem's depth.
     let [u0, v0, u1, v1] = layout::STEM_PX;
     let want = point(f64::from(u0 + u1 - 1) / 2.0, f64::from(v0 + v1 - 1) / 2.0, layout::STEM_Z_M);
-    assert_near(&r.cut_point.expect("point"), &want, 2.0 * MM);
+    assert_on_axis(&r.cut_point.expect("point"), &want, f64::from(u1 - u0));
     let pose = r.target.cut_pose.as_ref().expect("pose");
     assert_eq!(pose.method, "segmented");
     // The painted stem is vertical at one depth: its principal axis is straight up.
@@ -257,7 +271,7 @@ fn roi_padded_above_the_image_still_segments() {
     .remove(0);
     assert!(r.target.extra["roi_px"][1].as_i64().expect("y0") < 0, "{:?}", r.target.extra["roi_px"]);
     assert_eq!(r.method, Some(GrapeMethod::Segmented), "{:?}", r.target);
-    assert_near(&r.cut_point.expect("point"), &point(319.5, 84.5, 0.52), 2.0 * MM);
+    assert_on_axis(&r.cut_point.expect("point"), &point(319.5, 84.5, 0.52), 12.0);
 }
 
 #[test]
@@ -290,4 +304,118 @@ fn a_slanted_stem_is_rejected_by_the_45_degree_rule() {
     assert_eq!(r.target.extra["stem_regions_kept"], 0);
     assert_eq!(r.target.extra["stem_regions_dropped"]["too_slanted"], 1);
     assert_eq!(r.method, Some(GrapeMethod::GrapeBranch));
+}
+
+mod vineyard_scenes {
+    //! Rendered vineyard scenes (`super::super::vineyard`): leaf-hidden stems, wide
+    //! shoulders, close stems; known answers from the rendered stem axes.
+    use super::*;
+    use crate::grape::vineyard::{VineCluster, VineScene, VineSceneKind};
+
+    /// The planted segmenter at 512×512 input: label cells of about 1.5 image pixels on these
+    /// ROIs, fine enough for 2–4 mm stems at 0.5 m.
+    fn vine_spec() -> ModelSpec {
+        let mut spec = planted_spec("seg", 8);
+        spec.input_h = 512;
+        spec.input_w = 512;
+        spec
+    }
+
+    /// Each detected cluster's result with its truth.
+    fn run_scene(kind: VineSceneKind, seed: u64) -> Vec<(GrapeResult, VineCluster)> {
+        let scene = VineScene::render(kind, seed);
+        let (dets, idx) = scene.detections();
+        let results = grape_cut_points(
+            &scene.frame,
+            &dets,
+            &vine_spec(),
+            &ColourSegmenter::new(),
+            &GrapeParams::default(),
+        )
+        .expect("pipeline");
+        results.into_iter().zip(idx).map(|(r, i)| (r, scene.clusters[i].clone())).collect()
+    }
+
+    fn assert_on_stem(r: &GrapeResult, c: &VineCluster, what: &str) {
+        assert_eq!(r.method, Some(GrapeMethod::Segmented), "{what}: {:?}", r.target);
+        let p = r.cut_point.expect("point");
+        assert!(
+            c.on_stem(&p),
+            "{what}: {:.1} mm from the stem axis (radius {:.1} mm)",
+            c.stem_axis_distance_m(&p) / MM,
+            c.stem_radius_m / MM
+        );
+        let pose = r.target.cut_pose.as_ref().expect("pose");
+        assert!(pose.position_std_m.expect("std") < 0.002, "{what}: {:?}", pose.position_std_m);
+        assert!(pose.support_px.expect("support") >= 10);
+        assert_eq!(r.target.extra["unreliable"], false, "{what}");
+    }
+
+    fn assert_not_segmented(r: &GrapeResult, what: &str) {
+        assert!(r.method.is_some() && r.method != Some(GrapeMethod::Segmented), "{what}: {:?}", r.target);
+        assert_eq!(r.target.extra["unreliable"], true, "{what}");
+        let reason = r.target.reason.as_deref().expect("reason");
+        assert!(reason.starts_with("unreliable: "), "{what}: {reason}");
+        let pose = r.target.cut_pose.as_ref().expect("pose");
+        assert!(pose.position_std_m.expect("std") > 0.005, "{what}: a fallback is a guess");
+    }
+
+    #[test]
+    fn visible_stem_is_segmented_on_the_stem() {
+        for (r, c) in run_scene(VineSceneKind::Visible, 0) {
+            assert_on_stem(&r, &c, "visible");
+        }
+    }
+
+    #[test]
+    fn wide_shouldered_clusters_keep_their_visible_stem() {
+        for seed in 0..2 {
+            let scene = VineScene::render(VineSceneKind::WideShoulder, seed);
+            let c = &scene.clusters[0];
+            // The scene is what it claims: the topmost berry pixel is 20+ px beside the stem.
+            let cam = scene_camera();
+            let (stem_u, _) = cam.project(&c.stem_bottom).expect("in front");
+            let berry = super::super::synthetic::PALETTE[1].1;
+            let top_u = (0..scene.frame.width())
+                .find(|&u| scene.frame.rgb.get_pixel(u, c.bbox.y1 as u32).0 == berry)
+                .expect("a berry on the box's top row");
+            assert!(
+                (f64::from(top_u) - stem_u).abs() > 20.0,
+                "seed {seed}: top at {top_u}, stem at {stem_u}"
+            );
+            for (r, c) in run_scene(VineSceneKind::WideShoulder, seed) {
+                assert_on_stem(&r, &c, &format!("wide shoulder, seed {seed}"));
+            }
+        }
+    }
+
+    #[test]
+    fn a_leaf_hiding_the_stem_gives_no_segmented_answer() {
+        // Seed 0: a neighbour's stem behind, beside the leaf; seed 1: a stem-coloured patch on
+        // the cane. Both used to win as `segmented` or be dropped only by chance.
+        for seed in 0..2 {
+            let results = run_scene(VineSceneKind::LeafHidesStem, seed);
+            assert_eq!(results.len(), 1);
+            let (r, c) = &results[0];
+            assert!(c.stem_hidden);
+            assert_not_segmented(r, &format!("leaf, seed {seed}"));
+            let reason = r.target.reason.as_deref().expect("reason");
+            assert!(reason.contains("not this cluster's stem"), "seed {seed}: {reason}");
+            assert!(r.target.extra.contains_key("stem_regions_implausible"), "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn close_stems_each_get_their_own_or_none() {
+        // Seed 0: both stems visible, 45–60 mm apart; seed 1: a leaf hides the first one's.
+        let both = run_scene(VineSceneKind::CloseStems, 0);
+        assert_eq!(both.len(), 2);
+        for (i, (r, c)) in both.iter().enumerate() {
+            assert_on_stem(r, c, &format!("close stems, cluster {i}"));
+        }
+        let one = run_scene(VineSceneKind::CloseStems, 1);
+        assert!(one[0].1.stem_hidden && !one[1].1.stem_hidden);
+        assert_not_segmented(&one[0].0, "close stems, hidden one");
+        assert_on_stem(&one[1].0, &one[1].1, "close stems, visible one");
+    }
 }

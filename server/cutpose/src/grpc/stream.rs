@@ -21,7 +21,7 @@
 //! starts new tracks. `cut_pose.position` stays this frame's raw measurement; the filtered
 //! cut point is in `track.position` (camera frame) and `track.position_base`.
 
-use cutpose_core::grape::GrapeMethod;
+use cutpose_core::grape::{GrapeMethod, GrapeSupport};
 use cutpose_core::pose::rigid_from_rows;
 use cutpose_core::target::Target;
 use cutpose_core::track::{Observation, Tracker};
@@ -107,6 +107,7 @@ impl StreamTracker {
                     TrackedIn::Base => p.position_base,
                 }),
                 grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
+                grape_support: GrapeSupport::of_target(t),
             })
             .collect();
         let estimates = self.tracker.update(timestamp_s, &observations);

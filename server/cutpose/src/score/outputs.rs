@@ -114,7 +114,7 @@ pub fn write_coco_predictions(records: &[FrameRecord], path: &Path) -> anyhow::R
 /// Follows targets across the frames (in key order, `1/fps` s apart) with the stream
 /// tracker and writes one row per target with its track and filtered cut point.
 pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::Result<()> {
-    use cutpose_core::grape::GrapeMethod;
+    use cutpose_core::grape::{GrapeMethod, GrapeSupport};
     use cutpose_core::track::{Observation, Tracker, TrackerConfig};
 
     let dt = if fps.is_finite() && fps > 0.0 { 1.0 / fps } else { 1.0 / 30.0 };
@@ -143,6 +143,7 @@ pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::R
                 bbox: t.bbox,
                 point: t.cut_pose.as_ref().map(|p| p.position),
                 grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
+                grape_support: GrapeSupport::of_target(t),
             })
             .collect();
         let estimates = tracker.update(Some(k as f64 * dt), &observations);
