@@ -64,7 +64,9 @@ fn dist_mm(a: [f64; 3], b: [f64; 3]) -> f64 {
 fn each_method_is_chosen_and_lands_where_expected() {
     let server = Server::start(&root().join("models"), &[]);
 
-    // Stem above the cluster: segmented, at the stem pixels' mean (u 315..325, v 150..200).
+    // Stem above the cluster: segmented, at the stem pixels' mean (u 315..325, v 150..200) in
+    // X and Y; in Z on the fitted stem axis, between the painted (flat) surface and the axis of
+    // a round stem as wide (10 px at 0.52 m: radius 4.3 mm).
     let mut s = Scene::new();
     s.paint([240, 200, 400, 400], GRAPE, 500).paint([230, 120, 410, 140], BRANCH, 540).paint(
         [315, 150, 325, 200],
@@ -75,7 +77,10 @@ fn each_method_is_chosen_and_lands_where_expected() {
     let (p, method) = position(&json);
     assert_eq!(method, "segmented", "{json}");
     let want = deproject(319.5, 174.5, 0.520);
-    assert!(dist_mm(p, want) < 3.0, "segmented {p:?} vs {want:?}: {json}");
+    let radius_mm = 0.5 * 10.0 * 0.520 / F * 1e3;
+    let dz_mm = (p[2] - want[2]) * 1e3;
+    assert!(dist_mm([p[0], p[1], want[2]], want) < 3.0, "segmented {p:?} vs {want:?}: {json}");
+    assert!((-1.0..=radius_mm + 1.0).contains(&dz_mm), "segmented {p:?} vs {want:?}: {json}");
     assert_eq!(json["targets"][0]["class"], "grape");
 
     // No stem, a branch above: the grape & branch fallback, between the cluster top and the branch.
