@@ -25,9 +25,10 @@
 //! - [`orientation`] — principal axis of the stem points.
 //! - [`plausible`] — whether a segmented region can be this cluster's stem.
 //! - [`temporal`] — multi-frame selection and the low-pass filter.
-//! - [`synthetic`] — the planted colour segmenter as a fake engine and synthetic scenes
-//!   (tests, benchmark).
-//! - [`vineyard`] — rendered vineyard scenes with known stems (tests, accuracy example).
+//! - `synthetic` — the planted colour segmenter as a fake engine and synthetic scenes
+//!   (tests and the benchmark: `cfg(test)` or the `testing` feature).
+//! - `vineyard` — rendered vineyard scenes with known stems (tests and the accuracy
+//!   example; same gate).
 
 pub mod depth_stats;
 pub mod fallback;
@@ -36,8 +37,10 @@ pub mod plausible;
 pub mod regions;
 pub mod roi;
 pub mod segment;
+#[cfg(any(test, feature = "testing"))]
 pub mod synthetic;
 pub mod temporal;
+#[cfg(any(test, feature = "testing"))]
 pub mod vineyard;
 
 use std::time::Instant;
