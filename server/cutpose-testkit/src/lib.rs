@@ -47,7 +47,7 @@ mod tests {
         let (ct, body) = multipart_body(&[("rgb", b"AB"), ("rgb", b"C")]);
         assert_eq!(ct, format!("multipart/form-data; boundary={BOUNDARY}"));
         let text = String::from_utf8(body).expect("utf-8");
-        assert_eq!(text.matches("name=\"rgb\"").count(), 2);
+        assert_eq!(text.matches("; name=\"rgb\"").count(), 2);
         assert!(text.find("AB").expect("first") < text.find("\r\nC\r\n").expect("second"));
         assert!(text.ends_with(&format!("--{BOUNDARY}--\r\n")));
     }

@@ -359,6 +359,8 @@ impl CloudBunch {
             bbox: camera.map_or([0.0; 4], |c| image_box(c, &self.corners)),
             keypoints: Vec::new(),
             cut_pose,
+            fruit: None,
+            grasp_pose: None,
             reason,
             extra,
             track_id: None,
