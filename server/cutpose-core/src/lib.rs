@@ -16,11 +16,13 @@
 //! - [`pose`] — pedicel frame, cut pose, yaw/pitch convention.
 //! - [`fusion`] — depth fusion: keypoints → robust 3D pedicel (sphere + line fits).
 //! - [`frame`], [`target`] — what pipelines take and return.
+//! - [`cloud`] — point-cloud pipeline P4: PLY/PCD, voxels, colour SVM, layer energy.
 //! - [`grape`] — grape pipeline P2: ROI segmentation, region depth, fallbacks, temporal filters.
 //! - [`pyliteral`] — Python literals of Ultralytics metadata.
 //! - [`pipeline`] — the pipelines (tomato P1, grape P2) as functions of a frame and an engine.
 //! - [`temporal`] — the first-order low-pass (bilinear transform) for per-frame measurements.
 //! - [`track`] — targets tracked across the frames of a stream, with filtered cut points.
+//! - [`phenotype`] — pipeline P5: phenotyping rows (fruit circles, registration, trusses, plots).
 //! - [`eval`] — metrics against ground truth, computed as pycocotools and the papers do.
 //! - `testing` — fake engine and fake models for tests (`cfg(test)` or the `testing`
 //!   feature; not part of the library's API).
@@ -28,6 +30,7 @@
 pub mod apple;
 pub mod boxes;
 pub mod camera;
+pub mod cloud;
 pub mod decode;
 pub mod depth;
 pub mod engine;
@@ -36,6 +39,7 @@ pub mod formats;
 pub mod frame;
 pub mod fusion;
 pub mod grape;
+pub mod phenotype;
 pub mod pipeline;
 pub mod pose;
 pub mod preprocess;

@@ -6,7 +6,7 @@ use crate::apple::FruitSphere;
 use crate::pose::CutPose;
 
 /// A keypoint in image pixels, with its 3D position when depth allowed it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Keypoint {
     /// Name from the keypoint model (`abscission`, `calyx`, …).
     pub name: String,
@@ -16,6 +16,14 @@ pub struct Keypoint {
     pub score: f64,
     /// `[x, y, z]` in the camera frame, metres; `None` without valid depth.
     pub xyz: Option<[f64; 3]>,
+    /// One-sigma 2D uncertainty `[σ_u, σ_v]`, pixels of the original image, when the model
+    /// reports one (SimCC: the spread of its response around the peak).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_px: Option<[f64; 2]>,
+    /// `[u, v]` moved by the depth fusion onto the stem's and fruit's depth pixels, when it
+    /// refined this keypoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refined_uv: Option<[f64; 2]>,
 }
 
 /// One detected object and, when it could be computed, where to cut it.

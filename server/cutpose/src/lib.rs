@@ -16,6 +16,8 @@
 //! - [`serve`] — wiring: load the repository, bind, serve, shut down.
 //! - [`models_cmd`] — `models list` / `models check`.
 //! - [`score`] — batch scoring of image folders.
+//! - [`train_svm`] — `train-svm`: the colour classifier of pipeline P4 from labelled samples.
+//! - [`phenotype`] — `cutpose phenotype`: pipeline P5 over a greenhouse row's images.
 
 pub mod admission;
 pub mod budget;
@@ -28,6 +30,8 @@ pub mod input;
 pub mod kserve;
 pub mod metrics;
 pub mod models_cmd;
+pub mod phenotype;
 pub mod score;
 pub mod serve;
 pub mod service;
+pub mod train_svm;

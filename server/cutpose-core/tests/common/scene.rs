@@ -81,6 +81,33 @@ impl DepthNoise {
     }
 }
 
+/// The 2D keypoint model's errors: Gaussian per keypoint and axis, plus gross errors (a
+/// keypoint a uniform 10–30 px away in a uniform direction). The observation reports the
+/// Gaussian sigma as the keypoints' `sigma_px` (a model does not know its gross errors).
+#[derive(Debug, Clone, Copy)]
+pub struct KeypointNoise {
+    /// One-sigma error per axis, pixels.
+    pub sigma_px: f64,
+    /// Probability that a keypoint is grossly wrong.
+    pub gross_prob: f64,
+    /// Range of a gross error's distance, pixels.
+    pub gross_px: [f64; 2],
+    /// The sigma the observation reports (`sigma_px`), pixels.
+    pub reported_sigma_px: f64,
+}
+
+impl KeypointNoise {
+    /// σ per axis plus 5 % gross errors 10–30 px off (issue 13's model).
+    pub fn with_gross(sigma_px: f64) -> Self {
+        Self { sigma_px, gross_prob: 0.05, gross_px: [10.0, 30.0], reported_sigma_px: sigma_px }
+    }
+
+    /// Exact keypoints that claim `reported_sigma_px` (what a model's spread would say).
+    pub fn exact(reported_sigma_px: f64) -> Self {
+        Self { sigma_px: 0.0, gross_prob: 0.0, gross_px: [0.0, 0.0], reported_sigma_px }
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 pub struct Capsule {
     pub from: Vector3<f64>,
@@ -389,6 +416,7 @@ impl Scene {
             calyx_uv: uv(&calyx),
             fruit_center_uv: Some(uv(&fruit)),
             scores: [0.9; 4],
+            sigma_px: None,
             bbox: BBox { x1: bx[0] as f32, y1: by[0] as f32, x2: bx[1] as f32, y2: by[1] as f32 },
             mask: None,
         };
@@ -412,6 +440,31 @@ impl Scene {
         let edges =
             Edges { edge: self.edge.clone(), near_edge: self.near_edge.clone(), across: self.across.clone() };
         noisy_depth(&self.clean, self.roi, &edges, noise, seed)
+    }
+
+    /// The observation with every keypoint perturbed by `noise`, seeded; its `sigma_px`
+    /// says `noise.reported_sigma_px`. Keypoints stay inside the image.
+    pub fn noisy_obs(&self, noise: &KeypointNoise, seed: u64) -> PedicelObservation {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut perturb = |uv: [f64; 2]| {
+            let (du, dv) = if rng.random::<f64>() < noise.gross_prob {
+                let r = uniform(&mut rng, noise.gross_px[0], noise.gross_px[1]);
+                let a = uniform(&mut rng, 0.0, std::f64::consts::TAU);
+                (r * a.cos(), r * a.sin())
+            } else {
+                let (gu, gv): (f64, f64) = (StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng));
+                (noise.sigma_px * gu, noise.sigma_px * gv)
+            };
+            [(uv[0] + du).clamp(0.0, (WIDTH - 1) as f64), (uv[1] + dv).clamp(0.0, (HEIGHT - 1) as f64)]
+        };
+        PedicelObservation {
+            branch_uv: self.obs.branch_uv.map(&mut perturb),
+            abscission_uv: perturb(self.obs.abscission_uv),
+            calyx_uv: perturb(self.obs.calyx_uv),
+            fruit_center_uv: self.obs.fruit_center_uv.map(&mut perturb),
+            sigma_px: Some([[noise.reported_sigma_px; 2]; 4]),
+            ..self.obs.clone()
+        }
     }
 
     /// Fraction of the detector box's pixels that are holes in `depth`.

@@ -145,6 +145,8 @@ fn keypoint(k: &Keypoint) -> pb::Keypoint {
         uv: k.uv.to_vec(),
         score: k.score,
         xyz: k.xyz.map(|p| p.to_vec()).unwrap_or_default(),
+        sigma_px: k.sigma_px.map(|s| s.to_vec()).unwrap_or_default(),
+        refined_uv: k.refined_uv.map(|p| p.to_vec()).unwrap_or_default(),
     }
 }
 

@@ -292,8 +292,12 @@ mod tests {
     }
 
     fn target(pose: Option<CutPose>) -> Target {
-        let kp =
-            |name: &str, u: f64, v: f64| Keypoint { name: name.into(), uv: [u, v], score: 0.9, xyz: None };
+        let kp = |name: &str, u: f64, v: f64| Keypoint {
+            name: name.into(),
+            uv: [u, v],
+            score: 0.9,
+            ..Keypoint::default()
+        };
         Target {
             class: "tomato".into(),
             class_id: 0,
