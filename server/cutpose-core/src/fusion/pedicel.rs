@@ -24,7 +24,7 @@ use super::anchored::{
 };
 use super::pixels::{BandPixel, Segment2, fruit_points, gather_band};
 use super::refine::{KeypointSpread, StemEvidence};
-use super::sample::{fruit_guard, sample_fruit, sample_keypoint};
+use super::sample::{KeypointSample, fruit_guard, sample_fruit, sample_keypoint};
 use super::sphere::{RayPrior, SphereFit, fit_sphere_robust};
 use super::{
     FusedPedicel, FusionDiagnostics, FusionError, FusionParams, METHOD_FIT, PedicelObservation, usable,
@@ -58,6 +58,71 @@ struct Candidate {
     pedicel_radius_m: f64,
 }
 
+impl Candidate {
+    /// Midway between calyx and abscission.
+    fn cut_point(&self) -> Point3<f64> {
+        self.calyx + (self.abscission - self.calyx) * 0.5
+    }
+}
+
+/// What every step of the fit reads: the frame, the target's keypoints and the settings, and
+/// the target's stems in the image.
+struct Input<'a> {
+    depth: &'a DepthImage,
+    camera: &'a CameraIntrinsics,
+    obs: &'a PedicelObservation,
+    params: &'a FusionParams,
+    /// Calyx to abscission.
+    pedicel: Segment2,
+    /// Abscission to branch point, when the branch keypoint is usable.
+    peduncle: Option<Segment2>,
+    /// Mean focal length, pixels.
+    focal_px: f64,
+    /// Pixel rays (`z = 1`) of the calyx, abscission and branch point (the abscission's
+    /// again without a branch point).
+    rays: [Vector3<f64>; 3],
+}
+
+impl<'a> Input<'a> {
+    fn new(
+        depth: &'a DepthImage,
+        camera: &'a CameraIntrinsics,
+        obs: &'a PedicelObservation,
+        params: &'a FusionParams,
+    ) -> Result<Self, FusionError> {
+        let pedicel = Segment2::new(obs.calyx_uv, obs.abscission_uv)
+            .ok_or(FusionError::Degenerate("abscission and calyx keypoints are less than a pixel apart"))?;
+        let branch_uv = usable(depth, obs.branch_uv);
+        let peduncle = branch_uv.and_then(|b| Segment2::new(obs.abscission_uv, b));
+        let focal_px = 0.5 * (camera.fx + camera.fy);
+        let ray =
+            |[u, v]: [f64; 2]| Vector3::new((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0);
+        let rays = [
+            ray(obs.calyx_uv),
+            ray(obs.abscission_uv),
+            branch_uv.map(ray).unwrap_or_else(|| ray(obs.abscission_uv)),
+        ];
+        Ok(Self { depth, camera, obs, params, pedicel, peduncle, focal_px, rays })
+    }
+}
+
+/// The stem pixels the fit explains, each band's with the stem's radius measured on them.
+struct StemBands {
+    pedicel_px: Vec<BandPixel>,
+    peduncle_px: Vec<BandPixel>,
+    /// Pedicel and peduncle radius, metres.
+    radii_m: [f64; 2],
+}
+
+/// The chosen hypothesis' spread: the fit's, the models', the keypoints' and the other
+/// hypotheses'.
+struct Uncertainty {
+    /// Midway between calyx and abscission, camera frame, metres.
+    cut_point: Point3<f64>,
+    direction_std_deg: f64,
+    position_std_m: f64,
+}
+
 /// The `fit` fusion of one target with its stem bands `band_half_width_px` wide and the
 /// keypoints' 2D error `spread`; also the stem pixels that supported it. Errors when the
 /// depth cannot support a fit.
@@ -69,242 +134,17 @@ pub(crate) fn fit_pedicel(
     band_half_width_px: f64,
     spread: &KeypointSpread,
 ) -> Result<(FusedPedicel, StemEvidence), FusionError> {
-    let pedicel = Segment2::new(obs.calyx_uv, obs.abscission_uv)
-        .ok_or(FusionError::Degenerate("abscission and calyx keypoints are less than a pixel apart"))?;
-    let branch_uv = usable(depth, obs.branch_uv);
-    let peduncle = branch_uv.and_then(|b| Segment2::new(obs.abscission_uv, b));
-    let focal_px = 0.5 * (camera.fx + camera.fy);
-    let ray = |[u, v]: [f64; 2]| Vector3::new((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0);
-    let rays = [
-        ray(obs.calyx_uv),
-        ray(obs.abscission_uv),
-        branch_uv.map(ray).unwrap_or_else(|| ray(obs.abscission_uv)),
-    ];
+    let input = Input::new(depth, camera, obs, params)?;
     let mut reasons: Vec<String> = Vec::new();
-
-    // 1. The fruit.
-    let stems: Vec<Segment2> = std::iter::once(pedicel).chain(peduncle).collect();
-    let fruit = fruit_points(depth, camera, obs, &stems, params);
-    let fruit_pts = &fruit.points;
-    let center_prior =
-        usable(depth, obs.fruit_center_uv).filter(|_| params.fruit_center_sigma_px.is_finite()).map(|uv| {
-            RayPrior { ray: camera.ray(uv[0], uv[1]), sigma_rad: params.fruit_center_sigma_px / focal_px }
-        });
-    let sphere_fit = (fruit_pts.len() >= params.fruit_min_points)
-        .then(|| fit_sphere_robust(fruit_pts, &params.fruit, center_prior.as_ref()))
-        .flatten();
-    if let (Some(fit), Some(uv)) = (&sphere_fit, usable(depth, obs.fruit_center_uv))
-        && let Some((u, v)) = camera.project(&fit.sphere.center)
-    {
-        let off_px = (u - uv[0]).hypot(v - uv[1]);
-        let radius_px = focal_px * fit.sphere.radius_m / fit.sphere.center.z.max(1e-6);
-        if off_px > (0.5 * radius_px).max(10.0) {
-            reasons.push(format!("fruit sphere centre lies {off_px:.0} px from the fruit-centre keypoint"));
-        }
-    }
-
-    // 2. The noise, measured on the fruit as a fraction of depth.
-    // (The sphere fit minimises depth residuals: its robust sigma is the depth noise of a
-    // block mean.)
-    let noise_frac =
-        sphere_fit.as_ref().map(|fit| fit.residual_std_m * fruit.mean_count.sqrt() / fit.sphere.center.z);
-    let noise = Noise {
-        frac: noise_frac.unwrap_or(params.assumed_depth_noise_frac),
-        floor_m: params.min_depth_sigma_m,
-    };
-
-    // 3. The depth gate around the target, and the fallback calyx depth without a fruit.
-    // (Sampled behind the same guard as the `sample` fusion: a thin stem often shows the
-    // background.)
-    let guard = fruit_guard(sample_fruit(depth, camera, obs, params).as_ref(), params);
-    let sampled_calyx = sample_keypoint(depth, camera, obs.calyx_uv, &params.sampling, guard);
-    let gate = match &sphere_fit {
-        Some(fit) => {
-            let s = fit.sphere;
-            (
-                s.center.z - s.radius_m - params.foreground_ahead_m,
-                s.center.z + s.radius_m + params.background_behind_m,
-            )
-        }
-        None => {
-            let sampled_abscission =
-                sample_keypoint(depth, camera, obs.abscission_uv, &params.sampling, guard);
-            let zs: Vec<f64> =
-                [sampled_calyx, sampled_abscission].iter().flatten().map(|s| s.point.z).collect();
-            if zs.is_empty() {
-                return Err(FusionError::NoDepth { keypoint: "calyx" });
-            }
-            let lo = zs.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = zs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            (lo - params.foreground_ahead_m, hi + params.background_behind_m)
-        }
-    };
-    let gate = (gate.0.max(f64::from(params.sampling.min_m)), gate.1.min(f64::from(params.sampling.max_m)));
-
-    // 4. The stem bands.
-    let half = band_half_width_px;
-    let mut pedicel_px = gather_band(depth, camera, &pedicel, half, gate, peduncle.as_ref());
-    let mut peduncle_px =
-        peduncle.map(|s| gather_band(depth, camera, &s, half, gate, Some(&pedicel))).unwrap_or_default();
-    // The branch is thicker than the peduncle: near the branch point the band sees it.
-    if let Some(s) = &peduncle {
-        let keep = 1.0 - (params.branch_trim_px / s.length_px).min(0.5);
-        peduncle_px.retain(|p| p.lambda <= keep);
-    }
-    if let Some(fit) = &sphere_fit {
-        for p in pedicel_px.iter_mut().chain(peduncle_px.iter_mut()) {
-            p.fruit_z_m = fit.sphere.ray_intersections(&p.ray).map(|(near, _)| near);
-        }
-    }
-    let pedicel_radius_m = stem_radius_m(&pedicel_px, focal_px, params.default_stem_radius_m);
-    let peduncle_radius_m = stem_radius_m(&peduncle_px, focal_px, params.default_stem_radius_m);
-
-    // 5. One fit per calyx hypothesis.
-    let hypotheses: Vec<(CalyxHypothesis, Option<Prior>)> = match &sphere_fit {
-        Some(fit) => calyx_priors(fit, &rays[CALYX], params.calyx_model_sigma_m),
-        None => {
-            let prior = sampled_calyx.map(|s| Prior {
-                vertex: CALYX,
-                w: 1.0 / s.point.z,
-                sigma_w: 0.02 / s.point.z.powi(2),
-            });
-            vec![(CalyxHypothesis::Free, prior)]
-        }
-    };
-    let mut candidates: Vec<Candidate> = Vec::new();
-    for (hypothesis, prior) in hypotheses {
-        let priors: Vec<Prior> = prior.into_iter().collect();
-        let setup = Setup {
-            rays,
-            priors: &priors,
-            noise,
-            focal_px,
-            tukey_c: params.tukey_c,
-            ransac_iterations: params.ransac_iterations,
-        };
-        let fit_with = |radii: [f64; 2]| {
-            let mut bands = vec![Band {
-                pixels: &pedicel_px,
-                ends: [CALYX, ABSCISSION],
-                radius_m: radii[0],
-                occluded_by_fruit: hypothesis == CalyxHypothesis::Hidden,
-            }];
-            if peduncle.is_some() {
-                bands.push(Band {
-                    pixels: &peduncle_px,
-                    ends: [ABSCISSION, BRANCH],
-                    radius_m: radii[1],
-                    occluded_by_fruit: false,
-                });
-            }
-            fit_anchored(&bands, &setup, &mut Pcg64::seed_from_u64(params.seed))
-        };
-        let Some(first) = fit_with([pedicel_radius_m, peduncle_radius_m]) else { continue };
-        // The stems' widths again, from the pixels the fit kept (no mixed pixels, no
-        // neighbours), and the fit again when they moved.
-        let refined = [(&pedicel_px, pedicel_radius_m), (&peduncle_px, peduncle_radius_m)]
-            .into_iter()
-            .enumerate()
-            .map(|(k, (px, r))| {
-                let kept: Vec<BandPixel> = match first.inlier_mask.get(k) {
-                    Some(mask) => px.iter().zip(mask).filter(|(_, m)| **m).map(|(p, _)| *p).collect(),
-                    None => Vec::new(),
-                };
-                stem_radius_m(&kept, focal_px, r)
-            })
-            .collect::<Vec<f64>>();
-        let radii = [refined[0], refined[1]];
-        let moved = (radii[0] - pedicel_radius_m).abs() > 0.05 * pedicel_radius_m
-            || (radii[1] - peduncle_radius_m).abs() > 0.05 * peduncle_radius_m;
-        let (fit, radii) = match moved.then(|| fit_with(radii)).flatten() {
-            Some(second) => (second, radii),
-            None => (first, [pedicel_radius_m, peduncle_radius_m]),
-        };
-        // A vertex without evidence (no pixels on its band) is not fixed by the fit.
-        let pedicel_support = fit.inliers.first().copied().unwrap_or(0);
-        let peduncle_support = fit.inliers.get(1).copied().unwrap_or(0);
-        if pedicel_support == 0 && peduncle_support == 0 {
-            continue;
-        }
-        let [c, a, b] = [0, 1, 2].map(|v| Point3::from(rays[v] / fit.w[v]));
-        let Some(direction) = (a - c).try_normalize(1e-9) else { continue };
-        let outward = sphere_fit.as_ref().map(|s| direction.dot(&s.sphere.normal_at(&c)));
-        candidates.push(Candidate {
-            hypothesis,
-            fit,
-            calyx: c,
-            abscission: a,
-            branch: b,
-            direction,
-            outward,
-            pedicel_radius_m: radii[0],
-        });
-    }
-    if candidates.is_empty() {
-        return Err(FusionError::TooFewPoints {
-            what: "pedicel and peduncle",
-            found: pedicel_px.len() + peduncle_px.len(),
-            needed: 2,
-        });
-    }
-
-    // 6. The most plausible hypothesis.
-    let min_outward = params.max_calyx_angle_deg.to_radians().cos();
-    let all_infeasible = candidates.iter().all(|c| c.outward.is_some_and(|o| o < min_outward));
-    if all_infeasible {
-        reasons.push("the pedicel would run into the fruit under every calyx hypothesis".to_string());
-    }
-    let hidden_prior = if obs.scores[2] < params.hidden_score_threshold { 0.75 } else { 0.5 };
-    let log_weight = |c: &Candidate| {
-        let prior: f64 = match c.hypothesis {
-            CalyxHypothesis::Hidden => hidden_prior,
-            CalyxHypothesis::Visible => 1.0 - hidden_prior,
-            _ => 1.0,
-        };
-        let feasible = all_infeasible || c.outward.is_none_or(|o| o >= min_outward);
-        if feasible { -0.5 * c.fit.cost + prior.ln() } else { f64::NEG_INFINITY }
-    };
-    let logs: Vec<f64> = candidates.iter().map(log_weight).collect();
-    let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let mut probs: Vec<f64> =
-        logs.iter().map(|l| if top.is_finite() { (l - top).exp() } else { 1.0 }).collect();
-    if all_infeasible {
-        // Least implausible: the one that points out of the fruit the most.
-        for (p, c) in probs.iter_mut().zip(&candidates) {
-            *p = if c.outward == candidates.iter().filter_map(|c| c.outward).reduce(f64::max) {
-                1.0
-            } else {
-                0.0
-            };
-        }
-    }
-    let total: f64 = probs.iter().sum();
-    probs.iter_mut().for_each(|p| *p /= total.max(f64::MIN_POSITIVE));
-    let best = (0..candidates.len()).max_by(|&i, &j| probs[i].total_cmp(&probs[j])).unwrap_or(0);
+    let (sphere_fit, mean_count) = fit_fruit(&input, &mut reasons);
+    let (noise_frac, noise) = measure_noise(sphere_fit.as_ref(), mean_count, params);
+    let (gate, sampled_calyx) = depth_gate(&input, sphere_fit.as_ref())?;
+    let bands = gather_stem_bands(&input, band_half_width_px, gate, sphere_fit.as_ref());
+    let candidates = fit_hypotheses(&input, &bands, noise, sphere_fit.as_ref(), sampled_calyx)?;
+    let (probs, best) = choose_hypothesis(&input, &candidates, &mut reasons);
     let chosen = &candidates[best];
-
-    // 7. Uncertainty: the fit's covariance plus the stem model's error, the keypoints', and
-    // the other hypotheses' spread.
-    let mut covariance = chosen.fit.covariance;
-    for v in [CALYX, ABSCISSION] {
-        covariance[(v, v)] += (params.stem_model_sigma_m * chosen.fit.w[v].powi(2)).powi(2);
-    }
-    let (dir_var, pos_var) = propagate(&chosen.fit.w, &covariance, &rays);
-    let cut_point = chosen.calyx + (chosen.abscission - chosen.calyx) * 0.5;
-    let mut dir_var = dir_var;
-    let mut pos_var = pos_var;
-    for (k, c) in candidates.iter().enumerate() {
-        if k != best {
-            let angle = c.direction.dot(&chosen.direction).clamp(-1.0, 1.0).acos();
-            let other_cut = c.calyx + (c.abscission - c.calyx) * 0.5;
-            dir_var += probs[k] * angle * angle;
-            pos_var += probs[k] * (other_cut - cut_point).norm_squared();
-        }
-    }
-    dir_var += spread.perp_var_px2 / pedicel.length_px.powi(2);
-    pos_var += spread.pos_var_px2 * (cut_point.z / focal_px).powi(2);
-    let direction_std_deg = dir_var.sqrt().to_degrees();
-    let position_std_m = pos_var.sqrt();
+    let Uncertainty { cut_point, direction_std_deg, position_std_m } =
+        uncertainty(&input, &candidates, &probs, best, spread);
 
     let pedicel_inliers = chosen.fit.inliers.first().copied().unwrap_or(0);
     let peduncle_inliers = chosen.fit.inliers.get(1).copied().unwrap_or(0);
@@ -327,7 +167,7 @@ pub(crate) fn fit_pedicel(
     let fused = FusedPedicel {
         abscission: chosen.abscission,
         calyx: chosen.calyx,
-        branch: (peduncle.is_some() && peduncle_inliers > 0).then_some(chosen.branch),
+        branch: (input.peduncle.is_some() && peduncle_inliers > 0).then_some(chosen.branch),
         fruit_center,
         direction: chosen.direction,
         cut_point,
@@ -358,20 +198,320 @@ pub(crate) fn fit_pedicel(
             "the fit produced a point behind the camera or a non-finite value",
         ));
     }
-    let kept = |px: &[BandPixel], band: usize| -> Vec<BandPixel> {
-        match chosen.fit.inlier_mask.get(band) {
-            Some(mask) => px.iter().zip(mask).filter(|(_, m)| **m).map(|(p, _)| *p).collect(),
-            None => Vec::new(),
-        }
-    };
     let evidence = StemEvidence {
-        pedicel: kept(&pedicel_px, 0),
-        peduncle: if peduncle.is_some() { kept(&peduncle_px, 1) } else { Vec::new() },
-        pedicel_radius_px: focal_px
+        pedicel: inlier_pixels(&chosen.fit, 0, &bands.pedicel_px),
+        peduncle: if input.peduncle.is_some() {
+            inlier_pixels(&chosen.fit, 1, &bands.peduncle_px)
+        } else {
+            Vec::new()
+        },
+        pedicel_radius_px: input.focal_px
             * chosen.pedicel_radius_m
             * chosen.fit.w[CALYX].max(chosen.fit.w[ABSCISSION]),
     };
     Ok((fused, evidence))
+}
+
+/// Step 1, the fruit: a robust sphere through the fruit's pixels (the fruit-centre
+/// keypoint's ray as a prior), and how many pixels stand behind each of its points on
+/// average. A sphere far from that keypoint is noted in `reasons`.
+fn fit_fruit(input: &Input<'_>, reasons: &mut Vec<String>) -> (Option<SphereFit>, f64) {
+    let Input { depth, camera, obs, params, focal_px, .. } = *input;
+    let stems: Vec<Segment2> = std::iter::once(input.pedicel).chain(input.peduncle).collect();
+    let fruit = fruit_points(depth, camera, obs, &stems, params);
+    let fruit_pts = &fruit.points;
+    let center_prior =
+        usable(depth, obs.fruit_center_uv).filter(|_| params.fruit_center_sigma_px.is_finite()).map(|uv| {
+            RayPrior { ray: camera.ray(uv[0], uv[1]), sigma_rad: params.fruit_center_sigma_px / focal_px }
+        });
+    let sphere_fit = (fruit_pts.len() >= params.fruit_min_points)
+        .then(|| fit_sphere_robust(fruit_pts, &params.fruit, center_prior.as_ref()))
+        .flatten();
+    if let (Some(fit), Some(uv)) = (&sphere_fit, usable(depth, obs.fruit_center_uv))
+        && let Some((u, v)) = camera.project(&fit.sphere.center)
+    {
+        let off_px = (u - uv[0]).hypot(v - uv[1]);
+        let radius_px = focal_px * fit.sphere.radius_m / fit.sphere.center.z.max(1e-6);
+        if off_px > (0.5 * radius_px).max(10.0) {
+            reasons.push(format!("fruit sphere centre lies {off_px:.0} px from the fruit-centre keypoint"));
+        }
+    }
+    (sphere_fit, fruit.mean_count)
+}
+
+/// Step 2, the noise, measured on the fruit as a fraction of depth (the assumed fraction
+/// without a fruit); also the measured fraction alone, for the diagnostics.
+///
+/// The sphere fit minimises depth residuals: its robust sigma is the depth noise of a
+/// block mean of `mean_count` pixels.
+fn measure_noise(
+    sphere_fit: Option<&SphereFit>,
+    mean_count: f64,
+    params: &FusionParams,
+) -> (Option<f64>, Noise) {
+    let noise_frac = sphere_fit.map(|fit| fit.residual_std_m * mean_count.sqrt() / fit.sphere.center.z);
+    let noise = Noise {
+        frac: noise_frac.unwrap_or(params.assumed_depth_noise_frac),
+        floor_m: params.min_depth_sigma_m,
+    };
+    (noise_frac, noise)
+}
+
+/// Step 3, the depth gate around the target (metres, nearest and farthest), and the
+/// sampled calyx, the fallback calyx depth without a fruit. Errors when neither the fruit
+/// nor the sampled keypoints give a depth.
+///
+/// Sampled behind the same guard as the `sample` fusion: a thin stem often shows the
+/// background.
+fn depth_gate(
+    input: &Input<'_>,
+    sphere_fit: Option<&SphereFit>,
+) -> Result<((f64, f64), Option<KeypointSample>), FusionError> {
+    let Input { depth, camera, obs, params, .. } = *input;
+    let guard = fruit_guard(sample_fruit(depth, camera, obs, params).as_ref(), params);
+    let sampled_calyx = sample_keypoint(depth, camera, obs.calyx_uv, &params.sampling, guard);
+    let gate = match sphere_fit {
+        Some(fit) => {
+            let s = fit.sphere;
+            (
+                s.center.z - s.radius_m - params.foreground_ahead_m,
+                s.center.z + s.radius_m + params.background_behind_m,
+            )
+        }
+        None => {
+            let sampled_abscission =
+                sample_keypoint(depth, camera, obs.abscission_uv, &params.sampling, guard);
+            let zs: Vec<f64> =
+                [sampled_calyx, sampled_abscission].iter().flatten().map(|s| s.point.z).collect();
+            if zs.is_empty() {
+                return Err(FusionError::NoDepth { keypoint: "calyx" });
+            }
+            let lo = zs.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = zs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (lo - params.foreground_ahead_m, hi + params.background_behind_m)
+        }
+    };
+    let gate = (gate.0.max(f64::from(params.sampling.min_m)), gate.1.min(f64::from(params.sampling.max_m)));
+    Ok((gate, sampled_calyx))
+}
+
+/// Step 4, the stem bands `half_width_px` wide within the depth `gate`, each pixel with the
+/// fruit's surface along its ray, and the stems' radii measured on them.
+fn gather_stem_bands(
+    input: &Input<'_>,
+    half_width_px: f64,
+    gate: (f64, f64),
+    sphere_fit: Option<&SphereFit>,
+) -> StemBands {
+    let Input { depth, camera, params, pedicel, peduncle, focal_px, .. } = *input;
+    let half = half_width_px;
+    let mut pedicel_px = gather_band(depth, camera, &pedicel, half, gate, peduncle.as_ref());
+    let mut peduncle_px =
+        peduncle.map(|s| gather_band(depth, camera, &s, half, gate, Some(&pedicel))).unwrap_or_default();
+    // The branch is thicker than the peduncle: near the branch point the band sees it.
+    if let Some(s) = &peduncle {
+        let keep = 1.0 - (params.branch_trim_px / s.length_px).min(0.5);
+        peduncle_px.retain(|p| p.lambda <= keep);
+    }
+    if let Some(fit) = sphere_fit {
+        for p in pedicel_px.iter_mut().chain(peduncle_px.iter_mut()) {
+            p.fruit_z_m = fit.sphere.ray_intersections(&p.ray).map(|(near, _)| near);
+        }
+    }
+    let pedicel_radius_m = stem_radius_m(&pedicel_px, focal_px, params.default_stem_radius_m);
+    let peduncle_radius_m = stem_radius_m(&peduncle_px, focal_px, params.default_stem_radius_m);
+    StemBands { pedicel_px, peduncle_px, radii_m: [pedicel_radius_m, peduncle_radius_m] }
+}
+
+/// Step 5, one fit per calyx hypothesis: those the sphere allows, or without a sphere one
+/// free calyx with a weak prior from its `sampled_calyx` depth. Errors when no hypothesis
+/// can be fitted.
+fn fit_hypotheses(
+    input: &Input<'_>,
+    bands: &StemBands,
+    noise: Noise,
+    sphere_fit: Option<&SphereFit>,
+    sampled_calyx: Option<KeypointSample>,
+) -> Result<Vec<Candidate>, FusionError> {
+    let hypotheses: Vec<(CalyxHypothesis, Option<Prior>)> = match sphere_fit {
+        Some(fit) => calyx_priors(fit, &input.rays[CALYX], input.params.calyx_model_sigma_m),
+        None => {
+            let prior = sampled_calyx.map(|s| Prior {
+                vertex: CALYX,
+                w: 1.0 / s.point.z,
+                sigma_w: 0.02 / s.point.z.powi(2),
+            });
+            vec![(CalyxHypothesis::Free, prior)]
+        }
+    };
+    let candidates: Vec<Candidate> = hypotheses
+        .into_iter()
+        .filter_map(|(hypothesis, prior)| fit_candidate(input, bands, noise, sphere_fit, hypothesis, prior))
+        .collect();
+    if candidates.is_empty() {
+        return Err(FusionError::TooFewPoints {
+            what: "pedicel and peduncle",
+            found: bands.pedicel_px.len() + bands.peduncle_px.len(),
+            needed: 2,
+        });
+    }
+    Ok(candidates)
+}
+
+/// One hypothesis fitted, and fitted again with the stems' radii measured on the pixels the
+/// first fit kept when they moved; `None` when it cannot be fitted or no band supports it.
+fn fit_candidate(
+    input: &Input<'_>,
+    bands: &StemBands,
+    noise: Noise,
+    sphere_fit: Option<&SphereFit>,
+    hypothesis: CalyxHypothesis,
+    prior: Option<Prior>,
+) -> Option<Candidate> {
+    let Input { params, focal_px, rays, .. } = *input;
+    let priors: Vec<Prior> = prior.into_iter().collect();
+    let setup = Setup {
+        rays,
+        priors: &priors,
+        noise,
+        focal_px,
+        tukey_c: params.tukey_c,
+        ransac_iterations: params.ransac_iterations,
+    };
+    let fit_with = |radii: [f64; 2]| {
+        let mut fit_bands = vec![Band {
+            pixels: &bands.pedicel_px,
+            ends: [CALYX, ABSCISSION],
+            radius_m: radii[0],
+            occluded_by_fruit: hypothesis == CalyxHypothesis::Hidden,
+        }];
+        if input.peduncle.is_some() {
+            fit_bands.push(Band {
+                pixels: &bands.peduncle_px,
+                ends: [ABSCISSION, BRANCH],
+                radius_m: radii[1],
+                occluded_by_fruit: false,
+            });
+        }
+        fit_anchored(&fit_bands, &setup, &mut Pcg64::seed_from_u64(params.seed))
+    };
+    let [pedicel_radius_m, peduncle_radius_m] = bands.radii_m;
+    let first = fit_with(bands.radii_m)?;
+    // The stems' widths again, from the pixels the fit kept (no mixed pixels, no
+    // neighbours), and the fit again when they moved.
+    let refined = [(&bands.pedicel_px, pedicel_radius_m), (&bands.peduncle_px, peduncle_radius_m)]
+        .into_iter()
+        .enumerate()
+        .map(|(k, (px, r))| stem_radius_m(&inlier_pixels(&first, k, px), focal_px, r))
+        .collect::<Vec<f64>>();
+    let radii = [refined[0], refined[1]];
+    let moved = (radii[0] - pedicel_radius_m).abs() > 0.05 * pedicel_radius_m
+        || (radii[1] - peduncle_radius_m).abs() > 0.05 * peduncle_radius_m;
+    let (fit, radii) = match moved.then(|| fit_with(radii)).flatten() {
+        Some(second) => (second, radii),
+        None => (first, bands.radii_m),
+    };
+    // A vertex without evidence (no pixels on its band) is not fixed by the fit.
+    let pedicel_support = fit.inliers.first().copied().unwrap_or(0);
+    let peduncle_support = fit.inliers.get(1).copied().unwrap_or(0);
+    if pedicel_support == 0 && peduncle_support == 0 {
+        return None;
+    }
+    let [c, a, b] = [0, 1, 2].map(|v| Point3::from(rays[v] / fit.w[v]));
+    let direction = (a - c).try_normalize(1e-9)?;
+    let outward = sphere_fit.map(|s| direction.dot(&s.sphere.normal_at(&c)));
+    Some(Candidate {
+        hypothesis,
+        fit,
+        calyx: c,
+        abscission: a,
+        branch: b,
+        direction,
+        outward,
+        pedicel_radius_m: radii[0],
+    })
+}
+
+/// The pixels of band `band` that `fit` explains (none when the fit has no such band).
+fn inlier_pixels(fit: &AnchoredFit, band: usize, px: &[BandPixel]) -> Vec<BandPixel> {
+    match fit.inlier_mask.get(band) {
+        Some(mask) => px.iter().zip(mask).filter(|(_, m)| **m).map(|(p, _)| *p).collect(),
+        None => Vec::new(),
+    }
+}
+
+/// Step 6, the most plausible hypothesis: each candidate's probability (its cost, its prior
+/// from the calyx keypoint's score, zero when its pedicel runs into the fruit) and the
+/// index of the most probable. When every pedicel runs into the fruit (noted in `reasons`),
+/// the one that points out of it the most.
+fn choose_hypothesis(
+    input: &Input<'_>,
+    candidates: &[Candidate],
+    reasons: &mut Vec<String>,
+) -> (Vec<f64>, usize) {
+    let Input { obs, params, .. } = *input;
+    let min_outward = params.max_calyx_angle_deg.to_radians().cos();
+    let all_infeasible = candidates.iter().all(|c| c.outward.is_some_and(|o| o < min_outward));
+    if all_infeasible {
+        reasons.push("the pedicel would run into the fruit under every calyx hypothesis".to_string());
+    }
+    let hidden_prior = if obs.scores[2] < params.hidden_score_threshold { 0.75 } else { 0.5 };
+    let log_weight = |c: &Candidate| {
+        let prior: f64 = match c.hypothesis {
+            CalyxHypothesis::Hidden => hidden_prior,
+            CalyxHypothesis::Visible => 1.0 - hidden_prior,
+            _ => 1.0,
+        };
+        let feasible = all_infeasible || c.outward.is_none_or(|o| o >= min_outward);
+        if feasible { -0.5 * c.fit.cost + prior.ln() } else { f64::NEG_INFINITY }
+    };
+    let logs: Vec<f64> = candidates.iter().map(log_weight).collect();
+    let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut probs: Vec<f64> =
+        logs.iter().map(|l| if top.is_finite() { (l - top).exp() } else { 1.0 }).collect();
+    if all_infeasible {
+        // Least implausible: the one that points out of the fruit the most.
+        for (p, c) in probs.iter_mut().zip(candidates) {
+            *p = if c.outward == candidates.iter().filter_map(|c| c.outward).reduce(f64::max) {
+                1.0
+            } else {
+                0.0
+            };
+        }
+    }
+    let total: f64 = probs.iter().sum();
+    probs.iter_mut().for_each(|p| *p /= total.max(f64::MIN_POSITIVE));
+    let best = (0..candidates.len()).max_by(|&i, &j| probs[i].total_cmp(&probs[j])).unwrap_or(0);
+    (probs, best)
+}
+
+/// Step 7, the uncertainty of candidate `best`: the fit's covariance plus the stem model's
+/// error, the keypoints' 2D `spread`, and the other hypotheses' spread weighted by their
+/// `probs`.
+fn uncertainty(
+    input: &Input<'_>,
+    candidates: &[Candidate],
+    probs: &[f64],
+    best: usize,
+    spread: &KeypointSpread,
+) -> Uncertainty {
+    let chosen = &candidates[best];
+    let mut covariance = chosen.fit.covariance;
+    for v in [CALYX, ABSCISSION] {
+        covariance[(v, v)] += (input.params.stem_model_sigma_m * chosen.fit.w[v].powi(2)).powi(2);
+    }
+    let (mut dir_var, mut pos_var) = propagate(&chosen.fit.w, &covariance, &input.rays);
+    let cut_point = chosen.cut_point();
+    for (k, c) in candidates.iter().enumerate() {
+        if k != best {
+            let angle = c.direction.dot(&chosen.direction).clamp(-1.0, 1.0).acos();
+            dir_var += probs[k] * angle * angle;
+            pos_var += probs[k] * (c.cut_point() - cut_point).norm_squared();
+        }
+    }
+    dir_var += spread.perp_var_px2 / input.pedicel.length_px.powi(2);
+    pos_var += spread.pos_var_px2 * (cut_point.z / input.focal_px).powi(2);
+    Uncertainty { cut_point, direction_std_deg: dir_var.sqrt().to_degrees(), position_std_m: pos_var.sqrt() }
 }
 
 /// The calyx hypotheses a sphere allows, each with its inverse-depth prior.
