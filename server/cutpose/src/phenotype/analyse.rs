@@ -5,7 +5,6 @@
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Context;
 use cutpose_core::frame::Frame;
@@ -17,9 +16,8 @@ use indicatif::ProgressBar;
 
 use super::records::ImageRecord;
 use super::source::RowFile;
+use crate::score::batches;
 use crate::score::journal::{Journal, write_atomic};
-
-type Decoded = (RowFile, Result<Frame, String>);
 
 /// The cached registration image of an image key.
 pub fn cache_path(dir: &Path, key: &str) -> PathBuf {
@@ -98,73 +96,58 @@ pub fn run_pass(
     let done: HashSet<String> = done.into_iter().map(|r| r.image).collect();
     let todo: Vec<&RowFile> = files.iter().filter(|f| !done.contains(&f.frame.key)).collect();
     bar.inc((files.len() - todo.len()) as u64);
-    let batch = batch.max(1);
-    let decoders = std::thread::available_parallelism().map_or(2, |n| n.get());
-    let next = AtomicUsize::new(0);
-    let (tx, rx) = crossbeam_channel::bounded::<Decoded>(batch * 2);
+    let (tx, rx) = batches::decoded_queue::<RowFile>(batch);
     let mut stats = PassStats::default();
+    let mut timings = Timings::default();
     std::thread::scope(|scope| -> anyhow::Result<()> {
-        for _ in 0..decoders {
-            let (tx, todo, next) = (tx.clone(), &todo, &next);
-            scope.spawn(move || {
-                while let Some(file) = todo.get(next.fetch_add(1, Ordering::Relaxed)) {
-                    if tx.send(((*file).clone(), decode(file))).is_err() {
-                        break;
-                    }
-                }
-            });
-        }
-        drop(tx);
-        let mut pending: Vec<Decoded> = Vec::with_capacity(batch);
-        let mut flush = |pending: &mut Vec<Decoded>| -> anyhow::Result<()> {
-            let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
-            let mut results = if ok.is_empty() {
-                Vec::new()
-            } else {
-                analyse_batch(&ok, models, params, engine, &mut stats.timings)
-                    .map_err(|e| anyhow::anyhow!("fruit model failed: {e}"))?
-            }
-            .into_iter();
-            for (file, frame) in pending.drain(..) {
+        batches::spawn_decoders(
+            scope,
+            batches::work_queue(todo),
+            batches::decoders(),
+            tx,
+            |file: &RowFile| (file.clone(), decode(file)),
+        );
+        batches::for_each_batch(
+            rx,
+            batch,
+            |ok| {
+                analyse_batch(ok, models, params, engine, &mut timings)
+                    .map_err(|e| anyhow::anyhow!("fruit model failed: {e}"))
+            },
+            |file, frame| {
                 let rec = match frame {
-                    Ok(f) => {
-                        let a = results.next();
+                    Ok((f, a)) => {
                         let scale = params.registration_scale(f.width(), f.height());
                         if let Some(a) = &a {
-                            let mut png = Vec::new();
-                            a.mix
-                                .to_gray8()
-                                .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-                                .context("encoding a registration image")?;
                             // Before the journal line, so a journaled image always has its cache.
-                            write_atomic(&cache_path(cache_dir, &file.frame.key), &png)?;
+                            write_cached(cache_dir, &file.frame.key, a)?;
                         }
                         stats.analysed += 1;
                         record(&file, Some(&f), a, scale, None)
                     }
                     Err(e) => {
                         stats.failed += 1;
-                        let line = format!("skipped {}: {e}", file.frame.key);
-                        if bar.is_hidden() {
-                            eprintln!("{line}")
-                        } else {
-                            bar.println(line)
-                        }
+                        batches::say(bar, format!("skipped {}: {e}", file.frame.key));
                         record(&file, None, None, 0.0, Some(e))
                     }
                 };
                 journal.append(&rec)?;
                 bar.inc(1);
-            }
-            Ok(())
-        };
-        for item in rx {
-            pending.push(item);
-            if pending.len() >= batch {
-                flush(&mut pending)?;
-            }
-        }
-        flush(&mut pending)
+                Ok(())
+            },
+        )
     })?;
+    stats.timings = timings;
     Ok(stats)
+}
+
+/// Caches the registration image of `analysis` as an 8-bit PNG.
+fn write_cached(dir: &Path, key: &str, analysis: &ImageAnalysis) -> anyhow::Result<()> {
+    let mut png = Vec::new();
+    analysis
+        .mix
+        .to_gray8()
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .context("encoding a registration image")?;
+    write_atomic(&cache_path(dir, key), &png)
 }

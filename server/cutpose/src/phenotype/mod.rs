@@ -20,7 +20,6 @@ pub mod records;
 pub mod rowrun;
 pub mod source;
 
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -33,7 +32,6 @@ use cutpose_core::phenotype::image::{ImageParams, RowModels};
 use cutpose_core::phenotype::names::FileNamePattern;
 use cutpose_core::pipeline::{ModelChoice, PipelineKind, PipelineModels};
 use cutpose_engine::OrtEngine;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::cli::PhenotypeArgs;
 use crate::score::journal::Journal;
@@ -79,19 +77,7 @@ fn process_row(
     for u in src.unmatched.iter().take(5) {
         eprintln!("{label}: ignored {u} (the file-name pattern '{}' does not read it)", ctx.pattern);
     }
-    let bar = ProgressBar::with_draw_target(
-        Some(src.files.len() as u64),
-        if std::io::stdout().is_terminal() {
-            ProgressDrawTarget::stderr()
-        } else {
-            ProgressDrawTarget::hidden()
-        },
-    );
-    bar.set_style(
-        ProgressStyle::with_template("{prefix} {bar:40} {pos}/{len} {per_sec} ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_prefix(label.to_string());
+    let bar = crate::score::batches::progress_bar(src.files.len(), Some(label));
     let journal = out.join("images.jsonl");
     let cache = out.join("cache");
     let stats = analyse::run_pass(
@@ -170,10 +156,7 @@ pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<Exit
     crate::score::fonts::init(args.font.as_deref());
 
     let opts = crate::serve::engine_options(&args.engine, ort_lib)?;
-    let engine = OrtEngine::open(&args.models, &opts)
-        .with_context(|| format!("loading model repository {}", args.models.display()))?;
-    engine.warm_up().context("warming up the models")?;
-    let catalog = crate::serve::catalog(&engine)?;
+    let (engine, catalog) = crate::serve::load(&args.models, &opts)?;
     let models = match catalog.resolve(PipelineKind::Phenotype, &ModelChoice::default()) {
         Ok(PipelineModels::Phenotype(m)) => m,
         Ok(_) => anyhow::bail!("the resolver gave another pipeline's models"),

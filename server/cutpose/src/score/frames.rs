@@ -2,12 +2,11 @@
 //! [`super::source`]'s pairing rules) or a robot recording ([`crate::recording`]).
 
 use std::collections::HashSet;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::thread::{Scope, ScopedJoinHandle};
 
 use cutpose_core::camera::CameraIntrinsics;
-use cutpose_core::frame::Frame;
 
+use super::batches;
 use super::source::{self, FrameSource};
 use crate::cli::ScoreArgs;
 use crate::recording::{Plan, RawFrame, Recording, Topics};
@@ -60,7 +59,7 @@ impl From<&RawFrame> for FrameMeta {
 }
 
 /// A decoded frame, or why it could not be read.
-pub type Decoded = (FrameMeta, Result<Frame, String>);
+pub type Decoded = batches::Decoded<FrameMeta>;
 
 /// The frames of a run.
 pub enum Input {
@@ -144,37 +143,18 @@ impl Input {
     ) -> Option<ScopedJoinHandle<'s, anyhow::Result<()>>> {
         match self {
             Self::Files(files) => {
-                let todo: Vec<&FrameSource> = files.iter().filter(|f| !done.contains(&f.key)).collect();
-                let next = std::sync::Arc::new(AtomicUsize::new(0));
-                let todo = std::sync::Arc::new(todo);
-                for _ in 0..decoders {
-                    let (tx, todo, next) =
-                        (tx.clone(), std::sync::Arc::clone(&todo), std::sync::Arc::clone(&next));
-                    scope.spawn(move || {
-                        loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            let Some(src) = todo.get(i) else { break };
-                            if tx.send((FrameMeta::from(*src), super::read_frame(src))).is_err() {
-                                break;
-                            }
-                        }
-                    });
-                }
+                let todo = batches::work_queue(files.iter().filter(|f| !done.contains(&f.key)));
+                batches::spawn_decoders(scope, todo, decoders, tx, |src: &FrameSource| {
+                    (FrameMeta::from(src), super::read_frame(src))
+                });
                 None
             }
             Self::Recording(r) => {
                 let (rec, plan) = (&r.0, &r.1);
                 let (raw_tx, raw_rx) = crossbeam_channel::bounded::<RawFrame>(decoders * 2);
-                for _ in 0..decoders {
-                    let (tx, raw_rx) = (tx.clone(), raw_rx.clone());
-                    scope.spawn(move || {
-                        for raw in raw_rx {
-                            if tx.send((FrameMeta::from(&raw), raw.decode())).is_err() {
-                                break;
-                            }
-                        }
-                    });
-                }
+                batches::spawn_decoders(scope, raw_rx, decoders, tx, |raw: RawFrame| {
+                    (FrameMeta::from(&raw), raw.decode())
+                });
                 Some(scope.spawn(move || rec.frames(plan, done, |raw| raw_tx.send(raw).is_ok())))
             }
         }

@@ -6,6 +6,8 @@
 //! - [`cloud`] — the tomato-cloud pipeline over point clouds or RGB-D frames.
 //! - [`source`] — which files, the depth pairing rule, the camera of each frame.
 //! - [`frames`] — the run's frames, from files or a robot recording, decoded on every core.
+//! - [`batches`] — the decode pool, batches through the engine and the progress bar
+//!   (`phenotype` takes its images the same way).
 //! - [`journal`] — the resumable JSON Lines journal and atomic writes.
 //! - [`outputs`] — CSV, labels, COCO predictions, tracks across the frame sequence, all
 //!   derived from the journal.
@@ -20,6 +22,7 @@
 //! `--batch` decoded frames at a time so each model runs once per batch.
 
 pub mod annotate;
+pub mod batches;
 pub mod cloud;
 pub mod fonts;
 pub mod frames;
@@ -31,7 +34,6 @@ pub mod shard;
 pub mod source;
 
 use std::collections::HashSet;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -47,7 +49,7 @@ use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato_batc
 use cutpose_core::pipeline::{ModelChoice, PipelineKind, PipelineModels, Timings};
 use cutpose_core::target::Target;
 use cutpose_engine::OrtEngine;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::ProgressBar;
 
 use crate::cli::{MergeArgs, ScoreAction, ScoreArgs, ScoreCommand};
 use crate::input;
@@ -55,7 +57,7 @@ use crate::service::Catalog;
 use journal::{FrameRecord, Journal};
 use source::FrameSource;
 
-use frames::{Decoded, FrameMeta, Input};
+use frames::{FrameMeta, Input};
 
 /// What a pipeline returns for one frame: its targets and (apple) its obstacle boxes.
 type Scored = (Vec<Target>, Vec<Obstacle>);
@@ -195,16 +197,7 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
         return cloud::run(&args, ort_lib);
     }
     let started = Instant::now();
-    let src = args.source.as_deref().context("score needs a SOURCE (see `cutpose score --help`)")?;
-    let mut frames =
-        Input::open(src, &args, default_camera(&args)?).with_context(|| format!("reading source {src}"))?;
-    let source_frames = frames.keys().len();
-    if source_frames == 0 {
-        anyhow::bail!("no images found in {src}");
-    }
-    if let Some(s) = args.shard {
-        frames.shard(s)?;
-    }
+    let (frames, source_frames) = open_source(&args)?;
     let keys = frames.keys();
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     if args.save_images || args.gt.is_some() {
@@ -217,129 +210,180 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     let todo = keys.iter().filter(|k| !done_keys.contains(**k)).count();
 
     let opts = crate::serve::engine_options(&args.engine, ort_lib)?;
-    let engine = OrtEngine::open(&args.models, &opts)
-        .with_context(|| format!("loading model repository {}", args.models.display()))?;
-    engine.warm_up().context("warming up the models")?;
-    let catalog = crate::serve::catalog(&engine)?;
+    let (engine, catalog) = crate::serve::load(&args.models, &opts)?;
     let pipeline = Pipeline::resolve(&catalog, args.pipeline, args.conf)?;
     if let Some(s) = args.shard {
         let info = shard::ShardInfo::new(s, source_frames, keys.len(), args.pipeline, pipeline.names());
         shard::write_info(&args.out, &info)?;
     }
 
-    let bar = ProgressBar::with_draw_target(
-        Some(keys.len() as u64),
-        if std::io::stdout().is_terminal() {
-            ProgressDrawTarget::stderr()
-        } else {
-            ProgressDrawTarget::hidden()
-        },
-    );
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} {per_sec} ETA {eta} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = batches::progress_bar(keys.len(), None);
     bar.set_position((keys.len() - todo) as u64);
-
-    let batch = args.batch.max(1);
-    let decoders = std::thread::available_parallelism().map_or(2, |n| n.get());
-    let (tx, rx) = crossbeam_channel::bounded::<Decoded>(batch * 2);
-    let mut failed = 0usize;
-    let mut targets = 0usize;
-    let mut timings = Timings::default();
-    std::thread::scope(|scope| -> anyhow::Result<()> {
-        let reader = frames.spawn(scope, &done_keys, decoders, tx);
-        let mut pending: Vec<Decoded> = Vec::with_capacity(batch);
-        let mut flush = |pending: &mut Vec<Decoded>| -> anyhow::Result<()> {
-            let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
-            let mut results =
-                if ok.is_empty() { Vec::new() } else { pipeline.run(&ok, &engine, &mut timings)? }
-                    .into_iter();
-            for (meta, frame) in pending.drain(..) {
-                let record = match frame {
-                    Ok(f) => {
-                        let (mut t, obstacles) = results.next().unwrap_or_default();
-                        if let Some(why) = &meta.missing_3d {
-                            for target in
-                                t.iter_mut().filter(|t| t.cut_pose.is_none() && t.grasp_pose.is_none())
-                            {
-                                target.reason = Some(format!("{why}: 2D results only"));
-                            }
-                        }
-                        targets += t.len();
-                        // Before the journal line, so a journaled frame always has its image.
-                        if let Some(dir) = &images_dir {
-                            annotate::write_annotated(dir, &meta.key, &f, &t, &obstacles)?;
-                        }
-                        record_of(meta, f.width(), f.height(), t, obstacles, None)
-                    }
-                    Err(e) => {
-                        failed += 1;
-                        let line = format!("skipped {}: {e}", meta.key);
-                        if bar.is_hidden() {
-                            eprintln!("{line}");
-                        } else {
-                            bar.println(line);
-                        }
-                        record_of(meta, 0, 0, Vec::new(), Vec::new(), Some(e))
-                    }
-                };
-                journal.append(&record)?;
-                bar.inc(1);
-            }
-            Ok(())
-        };
-        for item in rx {
-            pending.push(item);
-            if pending.len() >= batch {
-                flush(&mut pending)?;
-            }
-        }
-        flush(&mut pending)?;
-        match reader.map(|h| h.join()) {
-            Some(Ok(result)) => result.context("reading the recording"),
-            Some(Err(_)) => anyhow::bail!("the recording reader panicked"),
-            None => Ok(()),
-        }
-    })?;
+    let scoring =
+        Scoring { pipeline: &pipeline, engine: &engine, images_dir: images_dir.as_deref(), bar: &bar };
+    let counts = scoring.score(&frames, &done_keys, &mut journal, args.batch)?;
     bar.finish_and_clear();
 
-    let (_, mut records) = Journal::<FrameRecord>::open(&journal_path)?;
+    write_run_outputs(&args, &frames, &journal_path, pipeline.names(), images_dir.as_deref())?;
+    let scored = todo;
+    let elapsed = started.elapsed().as_secs_f64();
+    println!(
+        "scored {scored} new frames ({} already done, {} skipped), {} targets in {elapsed:.1}s \
+         ({:.1} images/s); results in {}",
+        done_keys.len(),
+        counts.failed,
+        counts.targets,
+        scored as f64 / elapsed.max(1e-9),
+        args.out.display()
+    );
+    engine.shutdown();
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The run's frames (`SOURCE`, then `--shard`) and how many the source holds.
+fn open_source(args: &ScoreArgs) -> anyhow::Result<(Input, usize)> {
+    let src = args.source.as_deref().context("score needs a SOURCE (see `cutpose score --help`)")?;
+    let mut frames =
+        Input::open(src, args, default_camera(args)?).with_context(|| format!("reading source {src}"))?;
+    let source_frames = frames.keys().len();
+    if source_frames == 0 {
+        anyhow::bail!("no images found in {src}");
+    }
+    if let Some(s) = args.shard {
+        frames.shard(s)?;
+    }
+    Ok((frames, source_frames))
+}
+
+/// The scoring pass: the pipeline and engine every batch runs on, where annotated images
+/// go (`--save-images`), the bar that counts frames.
+struct Scoring<'a> {
+    pipeline: &'a Pipeline<'a>,
+    engine: &'a OrtEngine,
+    images_dir: Option<&'a Path>,
+    bar: &'a ProgressBar,
+}
+
+/// What the scoring pass counted.
+#[derive(Debug, Default)]
+struct PassCounts {
+    /// Frames that could not be read.
+    failed: usize,
+    /// Targets found.
+    targets: usize,
+}
+
+impl Scoring<'_> {
+    /// Scores every frame of `frames` not in `done`, decoded on every core and `batch` at a
+    /// time through the pipeline, each appended to `journal` as it is done.
+    fn score(
+        &self,
+        frames: &Input,
+        done: &HashSet<String>,
+        journal: &mut Journal<FrameRecord>,
+        batch: usize,
+    ) -> anyhow::Result<PassCounts> {
+        let (tx, rx) = batches::decoded_queue::<FrameMeta>(batch);
+        let mut counts = PassCounts::default();
+        let mut timings = Timings::default();
+        std::thread::scope(|scope| -> anyhow::Result<()> {
+            let reader = frames.spawn(scope, done, batches::decoders(), tx);
+            batches::for_each_batch(
+                rx,
+                batch,
+                |ok| self.pipeline.run(ok, self.engine, &mut timings),
+                |meta, frame| {
+                    journal.append(&self.record(meta, frame, &mut counts)?)?;
+                    self.bar.inc(1);
+                    Ok(())
+                },
+            )?;
+            match reader.map(|h| h.join()) {
+                Some(Ok(result)) => result.context("reading the recording"),
+                Some(Err(_)) => anyhow::bail!("the recording reader panicked"),
+                None => Ok(()),
+            }
+        })?;
+        Ok(counts)
+    }
+
+    /// One frame's journal line: its results (its annotated image drawn first, so a
+    /// journaled frame always has its image), or why it was skipped.
+    fn record(
+        &self,
+        meta: FrameMeta,
+        frame: Result<(Frame, Option<Scored>), String>,
+        counts: &mut PassCounts,
+    ) -> anyhow::Result<FrameRecord> {
+        Ok(match frame {
+            Ok((f, scored)) => {
+                let (mut t, obstacles) = scored.unwrap_or_default();
+                if let Some(why) = &meta.missing_3d {
+                    for target in t.iter_mut().filter(|t| t.cut_pose.is_none() && t.grasp_pose.is_none()) {
+                        target.reason = Some(format!("{why}: 2D results only"));
+                    }
+                }
+                counts.targets += t.len();
+                if let Some(dir) = self.images_dir {
+                    annotate::write_annotated(dir, &meta.key, &f, &t, &obstacles)?;
+                }
+                record_of(meta, f.width(), f.height(), t, obstacles, None)
+            }
+            Err(e) => {
+                counts.failed += 1;
+                batches::say(self.bar, format!("skipped {}: {e}", meta.key));
+                record_of(meta, 0, 0, Vec::new(), Vec::new(), Some(e))
+            }
+        })
+    }
+}
+
+/// Every output of the run from its whole journal at `journal_path` (this run's frames and
+/// earlier runs'): the derived files, `results.mcap` of a recording, the annotated images
+/// an earlier run did not draw, and with `--gt` the evaluation. `names`: the predictions'
+/// class and keypoint names.
+fn write_run_outputs(
+    args: &ScoreArgs,
+    frames: &Input,
+    journal_path: &Path,
+    names: (&[String], &[String]),
+    images_dir: Option<&Path>,
+) -> anyhow::Result<()> {
+    let (_, mut records) = Journal::<FrameRecord>::open(journal_path)?;
     records.sort_by(|a, b| a.frame.cmp(&b.frame));
-    let coco_gt = match &args.gt {
-        Some(p) if p.is_file() => {
-            let dataset = gt::read_coco(p)?;
-            let ids = gt::CocoIds::new(&dataset, pipeline.names().0);
-            Some((dataset, ids))
-        }
-        _ => None,
-    };
+    let coco_gt = coco_ground_truth(args.gt.as_deref(), names.0)?;
     write_outputs(&records, &args.out, args.save_txt, args.fps, coco_gt.as_ref().map(|(d, i)| (d, i)))?;
-    if let Input::Recording(..) = &frames {
+    if let Input::Recording(..) = frames {
         let path = args.out.join("results.mcap");
         write_results_mcap(&records, &path)?;
         println!("results for Foxglove in {} (open it beside the recording)", path.display());
     }
-    if let Some(dir) = &images_dir {
+    if let Some(dir) = images_dir {
         let drawn = annotate::write_missing(dir, &records, frames.files(), &read_frame)?;
         if drawn > 0 {
             println!("drew {drawn} images of frames scored by an earlier run");
         }
     }
     if let Some(gt_path) = &args.gt {
-        evaluate(&records, gt_path, pipeline.names(), &args.out)?;
+        evaluate(&records, gt_path, names, &args.out)?;
     }
-    let scored = todo;
-    let elapsed = started.elapsed().as_secs_f64();
-    println!(
-        "scored {scored} new frames ({} already done, {failed} skipped), {targets} targets in {elapsed:.1}s \
-         ({:.1} images/s); results in {}",
-        done_keys.len(),
-        scored as f64 / elapsed.max(1e-9),
-        args.out.display()
-    );
-    engine.shutdown();
-    Ok(ExitCode::SUCCESS)
+    Ok(())
+}
+
+/// The COCO ground truth at `gt` (when it is a COCO file, not a folder of labels) with the
+/// ids of `class_names` in it, for `predictions.json`.
+fn coco_ground_truth(
+    gt: Option<&Path>,
+    class_names: &[String],
+) -> anyhow::Result<Option<(cutpose_core::eval::CocoDataset, gt::CocoIds)>> {
+    match gt {
+        Some(p) if p.is_file() => {
+            let dataset = gt::read_coco(p)?;
+            let ids = gt::CocoIds::new(&dataset, class_names);
+            Ok(Some((dataset, ids)))
+        }
+        _ => Ok(None),
+    }
 }
 
 /// A journal line.
@@ -419,14 +463,7 @@ fn merge(args: &MergeArgs) -> anyhow::Result<ExitCode> {
         lines.push(b'\n');
     }
     journal::write_atomic(&args.out.join("frames.jsonl"), &lines)?;
-    let coco_gt = match &args.gt {
-        Some(p) if p.is_file() => {
-            let dataset = gt::read_coco(p)?;
-            let ids = gt::CocoIds::new(&dataset, &info.class_names);
-            Some((dataset, ids))
-        }
-        _ => None,
-    };
+    let coco_gt = coco_ground_truth(args.gt.as_deref(), &info.class_names)?;
     write_outputs(&records, &args.out, args.save_txt, args.fps, coco_gt.as_ref().map(|(d, i)| (d, i)))?;
     if let Some(gt_path) = &args.gt {
         evaluate(&records, gt_path, (&info.class_names, &info.keypoint_names), &args.out)?;

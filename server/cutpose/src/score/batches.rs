@@ -1,0 +1,163 @@
+//! What the batch commands (`score`, `phenotype`) share between the files on disk and the
+//! engine: a decode pool (one thread per core, a bounded queue), the decoded frames taken
+//! `--batch` at a time so each model runs once per batch, and the progress bar.
+
+use std::io::IsTerminal;
+use std::thread::Scope;
+
+use crossbeam_channel::{Receiver, Sender};
+use cutpose_core::frame::Frame;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// A decoded frame with what the command keeps of it (`M`), or why it could not be read.
+pub type Decoded<M> = (M, Result<Frame, String>);
+
+/// One decoder per core.
+pub fn decoders() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
+}
+
+/// The queue a batch takes decoded frames from: room for two batches, so the decoders
+/// stay a batch ahead of the engine without holding the whole run in memory.
+pub fn decoded_queue<M>(batch: usize) -> (Sender<Decoded<M>>, Receiver<Decoded<M>>) {
+    crossbeam_channel::bounded(batch.max(1) * 2)
+}
+
+/// `items` as a closed work queue, taken in order by [`spawn_decoders`].
+pub fn work_queue<T>(items: impl IntoIterator<Item = T>) -> Receiver<T> {
+    let (tx, rx) = crossbeam_channel::unbounded();
+    for item in items {
+        // The receiver is alive: it is returned below.
+        let _ = tx.send(item);
+    }
+    rx
+}
+
+/// Starts `decoders` threads in `scope`, each taking items from `work` and sending their
+/// `decode` to `tx`, until `work` is empty and closed or `tx`'s receiver has gone.
+pub fn spawn_decoders<'s, T, M, F>(
+    scope: &'s Scope<'s, '_>,
+    work: Receiver<T>,
+    decoders: usize,
+    tx: Sender<Decoded<M>>,
+    decode: F,
+) where
+    T: Send + 's,
+    M: Send + 's,
+    F: Fn(T) -> Decoded<M> + Clone + Send + 's,
+{
+    for _ in 0..decoders.max(1) {
+        let (tx, work, decode) = (tx.clone(), work.clone(), decode.clone());
+        scope.spawn(move || {
+            for item in work {
+                if tx.send(decode(item)).is_err() {
+                    break;
+                }
+            }
+        });
+    }
+}
+
+/// Takes the decoded frames of `rx` `batch` at a time (fewer at the end), runs `infer`
+/// once over each batch's frames, and hands every item, in arrival order, to `each` with
+/// its frame and its result (`None` when `infer` returned fewer), or with its decode error.
+pub fn for_each_batch<M, R>(
+    rx: Receiver<Decoded<M>>,
+    batch: usize,
+    mut infer: impl FnMut(&[&Frame]) -> anyhow::Result<Vec<R>>,
+    mut each: impl FnMut(M, Result<(Frame, Option<R>), String>) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let batch = batch.max(1);
+    let mut pending: Vec<Decoded<M>> = Vec::with_capacity(batch);
+    let mut flush = |pending: &mut Vec<Decoded<M>>| -> anyhow::Result<()> {
+        let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
+        let mut results = if ok.is_empty() { Vec::new() } else { infer(&ok)? }.into_iter();
+        for (meta, frame) in pending.drain(..) {
+            each(meta, frame.map(|f| (f, results.next())))?;
+        }
+        Ok(())
+    };
+    for item in rx {
+        pending.push(item);
+        if pending.len() >= batch {
+            flush(&mut pending)?;
+        }
+    }
+    flush(&mut pending)
+}
+
+/// A progress bar of `len` items drawn on stderr when stdout is a terminal (hidden
+/// otherwise, so logs and pipes stay clean), `{prefix}` first when `prefix` is given.
+pub fn progress_bar(len: usize, prefix: Option<&str>) -> ProgressBar {
+    let target = if std::io::stdout().is_terminal() {
+        ProgressDrawTarget::stderr()
+    } else {
+        ProgressDrawTarget::hidden()
+    };
+    let bar = ProgressBar::with_draw_target(Some(len as u64), target);
+    let template = match prefix {
+        Some(_) => "{prefix} {bar:40} {pos}/{len} {per_sec} ETA {eta}",
+        None => "{bar:40} {pos}/{len} {per_sec} ETA {eta} {msg}",
+    };
+    bar.set_style(ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()));
+    if let Some(p) = prefix {
+        bar.set_prefix(p.to_string());
+    }
+    bar
+}
+
+/// Prints `line` above `bar`, or on stderr when the bar is hidden.
+pub fn say(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn frame(width: u32) -> Frame {
+        crate::input::frame(image::RgbImage::new(width, 2), None, None).unwrap()
+    }
+
+    #[test]
+    fn batches_take_every_item_in_order_and_skip_failed_frames_in_infer() {
+        let (tx, rx) = decoded_queue::<u32>(2);
+        std::thread::scope(|scope| {
+            spawn_decoders(scope, work_queue(1..=5u32), 1, tx, |i| {
+                (i, if i == 3 { Err(format!("bad {i}")) } else { Ok(frame(i)) })
+            });
+            let mut batches = Vec::new();
+            let mut seen = Vec::new();
+            for_each_batch(
+                rx,
+                2,
+                |frames| {
+                    batches.push(frames.iter().map(|f| f.width()).collect::<Vec<_>>());
+                    // One result short: the last frame of a batch gets `None`.
+                    Ok(frames.iter().skip(1).map(|f| f.width() * 10).collect())
+                },
+                |i, item| {
+                    seen.push((i, item.map(|(f, r)| (f.width(), r))));
+                    Ok(())
+                },
+            )
+            .unwrap();
+            assert_eq!(batches, vec![vec![1, 2], vec![4], vec![5]]);
+            assert_eq!(
+                seen,
+                vec![
+                    (1, Ok((1, Some(20)))),
+                    (2, Ok((2, None))),
+                    (3, Err("bad 3".to_string())),
+                    (4, Ok((4, None))),
+                    (5, Ok((5, None))),
+                ]
+            );
+        });
+    }
+}
