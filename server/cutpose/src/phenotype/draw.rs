@@ -12,8 +12,7 @@ use plotters::prelude::*;
 
 use super::analyse::read_cached;
 use super::rowrun::RowRun;
-use crate::score::fonts;
-use crate::score::plots::{Area, DrawResult, render, write_png};
+use crate::score::plots::{Area, DrawResult, chart_on, describe_axes, draw_legend, render, write_png};
 
 /// Widest mosaic, pixels.
 const MAX_MOSAIC_W: f64 = 8000.0;
@@ -88,7 +87,6 @@ pub fn write_plot_chart(path: &Path, run: &RowRun) -> anyhow::Result<()> {
 }
 
 fn draw_bars(area: &Area<'_>, run: &RowRun, text: bool) -> DrawResult {
-    area.fill(&WHITE)?;
     let plots = &run.result.plots;
     let n = plots.len().max(1);
     let top = plots
@@ -97,20 +95,11 @@ fn draw_bars(area: &Area<'_>, run: &RowRun, text: bool) -> DrawResult {
         .flatten()
         .fold(1.0f64, f64::max)
         * 1.15;
-    let mut builder = ChartBuilder::on(area);
-    builder.margin(20);
-    if text {
-        builder
-            .caption("Mean fruit radius per plot", (fonts::PLOT_FAMILY, 22))
-            .x_label_area_size(45)
-            .y_label_area_size(55);
-    }
-    let mut chart = builder.build_cartesian_2d(0f64..n as f64, 0f64..top)?;
+    let mut chart =
+        chart_on(area, "Mean fruit radius per plot", text)?.build_cartesian_2d(0f64..n as f64, 0f64..top)?;
     let mut mesh = chart.configure_mesh();
     mesh.disable_x_mesh().x_labels(n.min(30)).x_label_formatter(&|x| format!("{}", x.floor() as i64));
-    if text {
-        mesh.x_desc("plot").y_desc("radius (mm)").label_style((fonts::PLOT_FAMILY, 14));
-    }
+    describe_axes(&mut mesh, "plot", "radius (mm)", text);
     mesh.draw()?;
     let all = RGBColor(70, 110, 190);
     let harvested = RGBColor(255, 140, 0);
@@ -132,13 +121,7 @@ fn draw_bars(area: &Area<'_>, run: &RowRun, text: bool) -> DrawResult {
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], harvested.filled()));
     }
     if text {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((fonts::PLOT_FAMILY, 16))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
     Ok(())
 }

@@ -14,7 +14,8 @@ use cutpose_core::eval::cut_pose::cut_pose_errors;
 use cutpose_core::eval::matching::match_dataset;
 use cutpose_core::eval::{EvalConfig, ImageEval, Report};
 use image::RgbImage;
-use plotters::coord::Shift;
+use plotters::chart::{ChartContext, MeshStyle};
+use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 
 use super::fonts;
@@ -131,7 +132,8 @@ fn default_bins(n: usize) -> usize {
 }
 
 pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
-pub(crate) type DrawResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
+pub(crate) type DrawError = Box<dyn std::error::Error + Send + Sync>;
+pub(crate) type DrawResult = Result<(), DrawError>;
 
 /// Draws with `draw(area, text)` on a white canvas and returns the picture; `text` says
 /// whether a font is available.
@@ -152,19 +154,54 @@ pub(crate) fn write_png(path: &Path, image: &RgbImage) -> anyhow::Result<()> {
     write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-fn draw_pr_curves(area: &Area<'_>, curves: &[PrCurve], title: &str, text: bool) -> DrawResult {
+/// A chart builder on `area`, filled white first, with the charts' margin and (with
+/// `text`) the caption `title` and room for the axes' labels.
+pub(crate) fn chart_on<'a, 'b, 'c>(
+    area: &'a Area<'c>,
+    title: &str,
+    text: bool,
+) -> Result<ChartBuilder<'a, 'b, BitMapBackend<'c>>, DrawError> {
     area.fill(&WHITE)?;
     let mut builder = ChartBuilder::on(area);
     builder.margin(20);
     if text {
         builder.caption(title, (fonts::PLOT_FAMILY, 22)).x_label_area_size(45).y_label_area_size(55);
     }
-    let mut chart = builder.build_cartesian_2d(0f64..1f64, 0f64..1.02f64)?;
+    Ok(builder)
+}
+
+/// The axes' descriptions `x` and `y` and the tick labels' font, with `text`.
+pub(crate) fn describe_axes<X: Ranged, Y: Ranged>(
+    mesh: &mut MeshStyle<'_, '_, X, Y, BitMapBackend<'_>>,
+    x: &str,
+    y: &str,
+    text: bool,
+) {
+    if text {
+        mesh.x_desc(x).y_desc(y).label_style((fonts::PLOT_FAMILY, 14));
+    }
+}
+
+/// The series' legend at `position`, on a translucent white box.
+pub(crate) fn draw_legend<'a, 'b: 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'b>, CT>,
+    position: SeriesLabelPosition,
+) -> DrawResult {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((fonts::PLOT_FAMILY, 16))
+        .draw()?;
+    Ok(())
+}
+
+fn draw_pr_curves(area: &Area<'_>, curves: &[PrCurve], title: &str, text: bool) -> DrawResult {
+    let mut chart = chart_on(area, title, text)?.build_cartesian_2d(0f64..1f64, 0f64..1.02f64)?;
     let mut mesh = chart.configure_mesh();
     mesh.x_labels(11).y_labels(11);
-    if text {
-        mesh.x_desc("Recall").y_desc("Precision").label_style((fonts::PLOT_FAMILY, 14));
-    }
+    describe_axes(&mut mesh, "Recall", "Precision", text);
     mesh.draw()?;
     let mut labelled = false;
     for (i, (name, points)) in curves.iter().filter(|(_, p)| !p.is_empty()).enumerate() {
@@ -177,13 +214,7 @@ fn draw_pr_curves(area: &Area<'_>, curves: &[PrCurve], title: &str, text: bool) 
         labelled = true;
     }
     if text && labelled {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((fonts::PLOT_FAMILY, 16))
-            .draw()?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
     }
     Ok(())
 }
@@ -207,7 +238,6 @@ fn draw_histogram(
     bins: usize,
     text: bool,
 ) -> DrawResult {
-    area.fill(&WHITE)?;
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     let bins = bins.max(1);
     let lo = finite.iter().copied().fold(0.0, f64::min);
@@ -220,20 +250,11 @@ fn draw_histogram(
     let y_max = top + top / 8 + 1;
     let width = (hi - lo) / bins as f64;
 
-    let mut builder = ChartBuilder::on(area);
-    builder.margin(20);
-    if text {
-        builder
-            .caption(format!("{title} (n = {})", finite.len()), (fonts::PLOT_FAMILY, 22))
-            .x_label_area_size(45)
-            .y_label_area_size(55);
-    }
-    let mut chart = builder.build_cartesian_2d(lo..hi, 0u32..y_max)?;
+    let caption = format!("{title} (n = {})", finite.len());
+    let mut chart = chart_on(area, &caption, text)?.build_cartesian_2d(lo..hi, 0u32..y_max)?;
     let mut mesh = chart.configure_mesh();
     mesh.disable_x_mesh().light_line_style(WHITE).y_labels((y_max as usize + 1).min(11));
-    if text {
-        mesh.x_desc(x_label).y_desc("count").label_style((fonts::PLOT_FAMILY, 14));
-    }
+    describe_axes(&mut mesh, x_label, "count", text);
     mesh.draw()?;
     let fill = RGBColor(70, 110, 190);
     chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
@@ -251,13 +272,7 @@ fn draw_histogram(
             .label(format!("mean {mean:.2}"))
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
         if text {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font((fonts::PLOT_FAMILY, 16))
-                .draw()?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
     }
     Ok(())
