@@ -5,6 +5,8 @@
 
 use ndarray::ArrayD;
 
+use crate::formats::ElementType;
+
 /// A tensor handed to or returned by a model.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Tensor {
@@ -26,12 +28,12 @@ impl Tensor {
         }
     }
 
-    /// The KServe v2 datatype string ("FP32", "INT64", "INT32").
-    pub fn datatype(&self) -> &'static str {
+    /// The element type, in the words graphs declare theirs with.
+    pub fn element_type(&self) -> ElementType {
         match self {
-            Tensor::F32(_) => "FP32",
-            Tensor::I64(_) => "INT64",
-            Tensor::I32(_) => "INT32",
+            Tensor::F32(_) => ElementType::F32,
+            Tensor::I64(_) => ElementType::I64,
+            Tensor::I32(_) => ElementType::I32,
         }
     }
 

@@ -5,15 +5,6 @@ use cutpose_core::engine::{EngineError, NamedTensors, Tensor};
 use cutpose_core::formats::{ElementType, TensorInfo};
 use ndarray::{ArrayD, ArrayViewD, Axis, Slice};
 
-/// The element type of a core tensor.
-pub(crate) fn dtype_of(t: &Tensor) -> ElementType {
-    match t {
-        Tensor::F32(_) => ElementType::F32,
-        Tensor::I64(_) => ElementType::I64,
-        Tensor::I32(_) => ElementType::I32,
-    }
-}
-
 fn shape_text(shape: &[usize]) -> String {
     format!("[{}]", shape.iter().map(usize::to_string).collect::<Vec<_>>().join(","))
 }
@@ -37,7 +28,7 @@ pub(crate) fn validate(
             return Err(bad(format!("input '{name}' given twice")));
         }
         let want = &declared[i];
-        let got = dtype_of(&tensor);
+        let got = tensor.element_type();
         if got != want.dtype {
             return Err(bad(format!("input '{name}' must be {}, got {got}", want.dtype)));
         }
@@ -77,7 +68,7 @@ pub(crate) fn validate(
 pub(crate) fn same_item_shapes(a: &[Tensor], b: &[Tensor]) -> bool {
     a.len() == b.len()
         && a.iter().zip(b).all(|(x, y)| {
-            dtype_of(x) == dtype_of(y) && !x.shape().is_empty() && x.shape()[1..] == y.shape()[1..]
+            x.element_type() == y.element_type() && !x.shape().is_empty() && x.shape()[1..] == y.shape()[1..]
         })
 }
 

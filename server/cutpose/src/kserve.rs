@@ -88,15 +88,18 @@ pub struct ModelMetadata {
     pub outputs: Vec<TensorMetadata>,
 }
 
+/// The KServe datatype names of the graph element types: the one mapping that metadata,
+/// requests and responses all read, in both directions.
+const DATATYPE_NAMES: [(ElementType, &str); 4] = [
+    (ElementType::F32, "FP32"),
+    (ElementType::F16, "FP16"),
+    (ElementType::I64, "INT64"),
+    (ElementType::I32, "INT32"),
+];
+
 /// The KServe datatype of a graph element type; `UNKNOWN` for types cutpose cannot feed.
 pub fn datatype_of(dtype: ElementType) -> &'static str {
-    match dtype {
-        ElementType::F32 => "FP32",
-        ElementType::F16 => "FP16",
-        ElementType::I64 => "INT64",
-        ElementType::I32 => "INT32",
-        ElementType::Other => "UNKNOWN",
-    }
+    DATATYPE_NAMES.iter().find(|(t, _)| *t == dtype).map_or("UNKNOWN", |(_, name)| name)
 }
 
 /// Accepts an empty version (the server chooses) or [`MODEL_VERSION`].
@@ -161,25 +164,30 @@ pub enum DataType {
 }
 
 impl DataType {
+    /// Every request datatype.
+    const ALL: [DataType; 3] = [Self::Fp32, Self::Int64, Self::Int32];
+
     /// Parses a KServe datatype string; any but `FP32`, `INT64` and `INT32` is refused.
     pub fn parse(tensor: &str, s: &str) -> Result<Self, ServiceError> {
-        match s {
-            "FP32" => Ok(Self::Fp32),
-            "INT64" => Ok(Self::Int64),
-            "INT32" => Ok(Self::Int32),
-            other => Err(ServiceError::Malformed(format!(
-                "tensor '{tensor}' has datatype '{other}': cutpose takes FP32, INT64 and INT32"
-            ))),
+        Self::ALL.into_iter().find(|d| d.as_str() == s).ok_or_else(|| {
+            ServiceError::Malformed(format!(
+                "tensor '{tensor}' has datatype '{s}': cutpose takes FP32, INT64 and INT32"
+            ))
+        })
+    }
+
+    /// The datatype of a tensor cutpose holds (every one is of a request datatype).
+    pub fn of(tensor: &Tensor) -> Self {
+        match tensor {
+            Tensor::F32(_) => Self::Fp32,
+            Tensor::I64(_) => Self::Int64,
+            Tensor::I32(_) => Self::Int32,
         }
     }
 
     /// The KServe string.
     pub fn as_str(&self) -> &'static str {
-        match self {
-            Self::Fp32 => "FP32",
-            Self::Int64 => "INT64",
-            Self::Int32 => "INT32",
-        }
+        datatype_of(self.element_type())
     }
 
     /// Bytes per element.
@@ -322,7 +330,7 @@ fn check_inputs(model: &str, io: &ModelIo, inputs: &NamedTensors) -> Result<(), 
                 expected()
             )));
         };
-        let datatype = DataType::parse(name, tensor.datatype())?;
+        let datatype = DataType::of(tensor);
         if datatype.element_type() != info.dtype {
             return Err(ServiceError::Malformed(format!(
                 "input '{name}' of model '{model}' is {}, got {}",
@@ -401,6 +409,18 @@ mod tests {
         assert_eq!(DataType::parse("x", "INT64").map(|d| d.size_bytes()), Ok(8));
         let err = DataType::parse("x", "FP16").expect_err("refused");
         assert!(matches!(&err, ServiceError::Malformed(m) if m.contains("FP16") && m.contains("FP32")));
+    }
+
+    #[test]
+    fn each_datatype_has_one_name_both_ways() {
+        for d in DataType::ALL {
+            assert_eq!(DataType::parse("x", d.as_str()), Ok(d));
+        }
+        let names: Vec<&str> = DataType::ALL.iter().map(DataType::as_str).collect();
+        assert_eq!(names, ["FP32", "INT64", "INT32"]);
+        assert_eq!(DataType::of(&Tensor::I32(ArrayD::zeros(IxDyn(&[1])))), DataType::Int32);
+        assert_eq!(datatype_of(ElementType::F16), "FP16");
+        assert_eq!(datatype_of(ElementType::Other), "UNKNOWN");
     }
 
     #[test]

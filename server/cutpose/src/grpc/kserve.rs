@@ -153,7 +153,7 @@ impl pb::grpc_inference_service_server::GrpcInferenceService for InferenceApi {
             };
             response.outputs.push(pb::model_infer_response::InferOutputTensor {
                 name,
-                datatype: tensor.datatype().to_string(),
+                datatype: kserve::DataType::of(&tensor).as_str().to_string(),
                 shape: kserve::dims_of(&tensor),
                 parameters: Default::default(),
                 contents,

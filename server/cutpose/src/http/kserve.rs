@@ -19,7 +19,7 @@ use axum::response::{IntoResponse, Response};
 use bytes::Bytes;
 use cutpose_core::engine::{NamedTensors, Tensor};
 use serde::{Deserialize, Serialize};
-use serde_json::{Map, Value, json};
+use serde_json::{Map, Value};
 
 use super::HttpError;
 use crate::error::ServiceError;
@@ -164,14 +164,43 @@ struct OutputTensorJson {
     datatype: &'static str,
     /// Dimensions.
     shape: Vec<i64>,
-    /// `binary_data_size` when the output is binary (its bytes follow the JSON header).
+    /// When the output is binary: its size (its bytes follow the JSON header).
     #[serde(skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Object>)]
-    parameters: Option<Value>,
+    parameters: Option<BinaryOutputParameters>,
     /// The elements, flat row-major; NaN and infinity are `null` (ask for binary to keep them).
     #[serde(skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Vec<Option<f64>>>)]
-    data: Option<Value>,
+    data: Option<OutputData>,
+}
+
+/// The parameters of a binary output.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+#[schema(as = InferOutputParameters)]
+struct BinaryOutputParameters {
+    /// Bytes of this output in the binary part, little-endian, row-major.
+    binary_data_size: usize,
+}
+
+/// An output's elements in JSON, by element type.
+#[derive(Debug, Serialize)]
+#[serde(untagged)]
+enum OutputData {
+    /// FP32, widened to JSON's doubles; `None` for NaN and infinity, which JSON cannot hold.
+    Float(Vec<Option<f64>>),
+    /// INT64.
+    Int64(Vec<i64>),
+    /// INT32.
+    Int32(Vec<i32>),
+}
+
+impl From<&Tensor> for OutputData {
+    fn from(tensor: &Tensor) -> Self {
+        match tensor {
+            Tensor::F32(a) => Self::Float(a.iter().map(|v| v.is_finite().then_some(f64::from(*v))).collect()),
+            Tensor::I64(a) => Self::Int64(a.iter().copied().collect()),
+            Tensor::I32(a) => Self::Int32(a.iter().copied().collect()),
+        }
+    }
 }
 
 /// The JSON response (or the JSON header of a binary one).
@@ -305,15 +334,6 @@ fn read_inputs(inputs: &[InputJson], mut binary: &[u8]) -> Result<NamedTensors, 
     Ok(tensors)
 }
 
-fn json_data(tensor: &Tensor) -> Value {
-    match tensor {
-        // JSON has no NaN or infinity: those come back as null (ask for binary to keep them).
-        Tensor::F32(a) => Value::Array(a.iter().map(|v| json!(*v as f64)).collect()),
-        Tensor::I64(a) => Value::Array(a.iter().map(|v| json!(v)).collect()),
-        Tensor::I32(a) => Value::Array(a.iter().map(|v| json!(v)).collect()),
-    }
-}
-
 /// `POST /v2/models/{name}[/versions/{version}]/infer`.
 #[utoipa::path(post, path = "/v2/models/{name}/infer", operation_id = "kserve_infer", tag = "kserve",
     params(
@@ -375,17 +395,17 @@ pub async fn infer(
             let binary = binary_of.iter().find(|(n, _)| n == name).map_or(all_binary, |(_, b)| *b);
             let mut out = OutputTensorJson {
                 name: name.clone(),
-                datatype: tensor.datatype(),
+                datatype: DataType::of(tensor).as_str(),
                 shape: kserve::dims_of(tensor),
                 parameters: None,
                 data: None,
             };
             if binary {
                 let bytes = kserve::tensor_to_le_bytes(tensor);
-                out.parameters = Some(json!({"binary_data_size": bytes.len()}));
+                out.parameters = Some(BinaryOutputParameters { binary_data_size: bytes.len() });
                 tail.extend_from_slice(&bytes);
             } else {
-                out.data = Some(json_data(tensor));
+                out.data = Some(OutputData::from(tensor));
             }
             out
         })
@@ -409,4 +429,43 @@ pub async fn infer(
     resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
     resp.headers_mut().insert(HEADER_LENGTH, json_len);
     Ok(resp)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use ndarray::{ArrayD, IxDyn};
+    use serde_json::json;
+
+    use super::*;
+
+    fn output(tensor: &Tensor, binary: Option<usize>) -> Value {
+        let out = OutputTensorJson {
+            name: "y".to_string(),
+            datatype: DataType::of(tensor).as_str(),
+            shape: kserve::dims_of(tensor),
+            parameters: binary.map(|n| BinaryOutputParameters { binary_data_size: n }),
+            data: binary.is_none().then(|| OutputData::from(tensor)),
+        };
+        serde_json::to_value(&out).unwrap()
+    }
+
+    #[test]
+    fn outputs_are_kserve_json_with_non_finite_floats_as_null() {
+        let floats =
+            Tensor::F32(ArrayD::from_shape_vec(IxDyn(&[1, 3]), vec![0.1, f32::NAN, f32::INFINITY]).unwrap());
+        assert_eq!(
+            output(&floats, None),
+            json!({"name": "y", "datatype": "FP32", "shape": [1, 3], "data": [0.1f32 as f64, null, null]})
+        );
+        let ints = Tensor::I64(ArrayD::from_shape_vec(IxDyn(&[2]), vec![i64::MIN, 7]).unwrap());
+        assert_eq!(
+            output(&ints, None),
+            json!({"name": "y", "datatype": "INT64", "shape": [2], "data": [i64::MIN, 7]})
+        );
+        assert_eq!(
+            output(&ints, Some(16)),
+            json!({"name": "y", "datatype": "INT64", "shape": [2], "parameters": {"binary_data_size": 16}})
+        );
+    }
 }
