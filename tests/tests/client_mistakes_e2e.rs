@@ -323,11 +323,15 @@ fn broken_repositories_fail_check_and_serve_with_the_reason() {
         assert_ne!(code, 0, "{tag}: serve must refuse to start");
         assert!(!err.is_empty(), "{tag}: serve says why");
     }
-    // A yolov8-pose model in the keypoints slot is served as the detector and keypoint source.
-    let dir = repo("pose-keypoints", &format!("{pose_as_kpt}[pipelines.tomato]\nkeypoints = \"pose\"\n"));
-    let (code, out) = check(&dir);
-    assert_eq!(code, 0, "{out}");
-    assert!(out.contains("OK    pipeline tomato"), "{out}");
+    // A yolov8-pose model in the keypoints slot is served as the detector and keypoint source,
+    // whichever role it declares: what fits a slot is the resolver's rule, not the manifest's.
+    for (tag, role) in [("pose-keypoints", "keypoints"), ("pose-detector", "detector")] {
+        let pose = pose_as_kpt.replace("role = \"keypoints\"", &format!("role = \"{role}\""));
+        let dir = repo(tag, &format!("{pose}[pipelines.tomato]\nkeypoints = \"pose\"\n"));
+        let (code, out) = check(&dir);
+        assert_eq!(code, 0, "{tag}: {out}");
+        assert!(out.contains("OK    pipeline tomato"), "{tag}: {out}");
+    }
 }
 
 #[test]

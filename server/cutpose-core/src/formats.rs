@@ -27,6 +27,19 @@ pub enum ModelRole {
     ColorClassifier,
 }
 
+impl ModelRole {
+    /// The manifest's spelling (`role = "…"`), which messages use too.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ModelRole::Detector => "detector",
+            ModelRole::Keypoints => "keypoints",
+            ModelRole::InstanceSegmenter => "instance_segmenter",
+            ModelRole::SemanticSegmenter => "semantic_segmenter",
+            ModelRole::ColorClassifier => "color_classifier",
+        }
+    }
+}
+
 /// The output layout of a model, as real exports produce it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

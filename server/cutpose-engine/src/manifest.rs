@@ -25,10 +25,11 @@
 //! [`parse_report`] keeps going after a bad entry (for `cutpose models check`), while
 //! [`Manifest::parse`] stops at the first problem.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::PathBuf;
 
 use cutpose_core::formats::{ModelFormat, ModelRole, TomatoKeypoint};
+use cutpose_core::pipeline::{ModelChoice, Slot};
 use serde::{Deserialize, Serialize};
 
 /// One `[[models]]` entry.
@@ -74,44 +75,9 @@ pub struct ModelEntry {
     pub keypoint_roles: Option<BTreeMap<TomatoKeypoint, String>>,
 }
 
-/// Which pipeline slot a model fills, and the role the slot needs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Slot {
-    /// `detector`
-    Detector,
-    /// `keypoints`
-    Keypoints,
-    /// `segmenter` (semantic segmentation)
-    Segmenter,
-    /// `instance_segmenter`
-    InstanceSegmenter,
-    /// `color_classifier` (tomato-cloud)
-    ColorClassifier,
-}
-
-impl Slot {
-    /// The key in `[pipelines.*]`.
-    pub fn key(&self) -> &'static str {
-        match self {
-            Slot::Detector => "detector",
-            Slot::Keypoints => "keypoints",
-            Slot::Segmenter => "segmenter",
-            Slot::InstanceSegmenter => "instance_segmenter",
-            Slot::ColorClassifier => "color_classifier",
-        }
-    }
-
-    /// The role a model must declare to fill this slot.
-    pub fn role(&self) -> ModelRole {
-        match self {
-            Slot::Detector => ModelRole::Detector,
-            Slot::Keypoints => ModelRole::Keypoints,
-            Slot::Segmenter => ModelRole::SemanticSegmenter,
-            Slot::InstanceSegmenter => ModelRole::InstanceSegmenter,
-            Slot::ColorClassifier => ModelRole::ColorClassifier,
-        }
-    }
-}
+/// The `[pipelines.NAME]` key of an instance segmenter: the resolver's detector slot (a
+/// detector that also gives masks), under the name of what it is.
+pub const INSTANCE_SEGMENTER_KEY: &str = "instance_segmenter";
 
 /// One `[pipelines.NAME]` table: the models it uses, by slot.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -135,18 +101,43 @@ pub struct PipelineEntry {
 }
 
 impl PipelineEntry {
-    /// The filled slots, in a fixed order.
-    pub fn slots(&self) -> Vec<(Slot, &str)> {
+    /// Every key a table may fill, in order: the resolver's slot keys ([`Slot::key`]) and
+    /// [`INSTANCE_SEGMENTER_KEY`].
+    pub fn keys() -> [&'static str; 5] {
         [
-            (Slot::Detector, &self.detector),
-            (Slot::Keypoints, &self.keypoints),
-            (Slot::Segmenter, &self.segmenter),
-            (Slot::InstanceSegmenter, &self.instance_segmenter),
-            (Slot::ColorClassifier, &self.color_classifier),
+            Slot::Detector.key(),
+            Slot::Keypoints.key(),
+            Slot::Segmenter.key(),
+            INSTANCE_SEGMENTER_KEY,
+            Slot::ColorClassifier.key(),
         ]
-        .into_iter()
-        .filter_map(|(slot, name)| name.as_deref().map(|n| (slot, n)))
-        .collect()
+    }
+
+    /// The filled keys with their models, in the order of [`PipelineEntry::keys`].
+    pub fn slots(&self) -> Vec<(&'static str, &str)> {
+        let names = [
+            &self.detector,
+            &self.keypoints,
+            &self.segmenter,
+            &self.instance_segmenter,
+            &self.color_classifier,
+        ];
+        Self::keys()
+            .into_iter()
+            .zip(names)
+            .filter_map(|(key, name)| name.as_deref().map(|n| (key, n)))
+            .collect()
+    }
+
+    /// The table as the resolver's default models (an instance segmenter fills the
+    /// detector slot when no detector is named).
+    pub fn choice(&self) -> ModelChoice {
+        ModelChoice {
+            detector: self.detector.clone().or_else(|| self.instance_segmenter.clone()),
+            keypoints: self.keypoints.clone(),
+            segmenter: self.segmenter.clone(),
+            color_classifier: self.color_classifier.clone(),
+        }
     }
 }
 
@@ -263,9 +254,10 @@ pub fn parse_report(text: &str) -> Result<ManifestReport, ManifestError> {
         Some(_) => return Err(ManifestError::Syntax("`pipelines` must be tables `[pipelines.NAME]`".into())),
     };
     // Pipelines refer to entries by name, valid or not: a pipeline naming a broken model is
-    // reported by that model's line, not twice.
-    let declared: HashMap<&str, Option<ModelRole>> =
-        models.iter().map(|(label, r)| (label.as_str(), r.as_ref().ok().map(|m| m.role))).collect();
+    // reported by that model's line, not twice. Whether a model fits its slot (role, format,
+    // keypoints) is the resolver's rule, judged once the graphs are read
+    // (`cutpose_core::pipeline::resolve_models`).
+    let declared: HashSet<&str> = models.iter().map(|(label, _)| label.as_str()).collect();
     let mut pipelines = BTreeMap::new();
     let mut pipeline_errors = Vec::new();
     for (name, raw) in raw_pipelines {
@@ -279,19 +271,11 @@ pub fn parse_report(text: &str) -> Result<ManifestReport, ManifestError> {
         };
         let mut problems = Vec::new();
         if entry.slots().is_empty() {
-            problems
-                .push("names no models (keys: detector, keypoints, segmenter, instance_segmenter, color_classifier)".into());
+            problems.push(format!("names no models (keys: {})", PipelineEntry::keys().join(", ")));
         }
-        for (slot, model) in entry.slots() {
-            match declared.get(model) {
-                None => problems.push(format!("{} '{model}' is not a model in this manifest", slot.key())),
-                Some(Some(role)) if *role != slot.role() => problems.push(format!(
-                    "{} '{model}' has role {}, expected {}",
-                    slot.key(),
-                    role_name(*role),
-                    role_name(slot.role())
-                )),
-                _ => {}
+        for (key, model) in entry.slots() {
+            if !declared.contains(model) {
+                problems.push(format!("{key} '{model}' is not a model in this manifest"));
             }
         }
         if problems.is_empty() {
@@ -303,17 +287,6 @@ pub fn parse_report(text: &str) -> Result<ManifestReport, ManifestError> {
     Ok(ManifestReport { models, pipelines, pipeline_errors })
 }
 
-/// The manifest spelling of a role.
-pub fn role_name(role: ModelRole) -> &'static str {
-    match role {
-        ModelRole::Detector => "detector",
-        ModelRole::Keypoints => "keypoints",
-        ModelRole::InstanceSegmenter => "instance_segmenter",
-        ModelRole::SemanticSegmenter => "semantic_segmenter",
-        ModelRole::ColorClassifier => "color_classifier",
-    }
-}
-
 fn one_line(s: &str) -> String {
     s.lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join(" ")
 }
@@ -323,11 +296,11 @@ fn validate_model(m: ModelEntry) -> Result<ModelEntry, String> {
         return Err(format!("name {:?} must be non-empty, without spaces or '/'", m.name));
     }
     if !m.format.roles().contains(&m.role) {
-        let can: Vec<&str> = m.format.roles().iter().map(|r| role_name(*r)).collect();
+        let can: Vec<&str> = m.format.roles().iter().map(ModelRole::as_str).collect();
         return Err(format!(
             "format {} cannot play role {} (it can play: {})",
             m.format,
-            role_name(m.role),
+            m.role.as_str(),
             can.join(", ")
         ));
     }
@@ -464,7 +437,7 @@ segmenter = "grape-stem"
         assert_eq!(m.pipelines["tomato"].keypoints.as_deref(), Some("pedicel-kpt"));
         assert_eq!(
             m.pipelines["grape"].slots(),
-            vec![(Slot::Detector, "tomato-det"), (Slot::Segmenter, "grape-stem")]
+            vec![("detector", "tomato-det"), ("segmenter", "grape-stem")]
         );
     }
 
@@ -476,15 +449,11 @@ segmenter = "grape-stem"
         );
         let m = Manifest::parse(&text).expect("valid");
         assert_eq!(m.model("svm").map(|e| e.format), Some(ModelFormat::LinearSvm));
-        assert_eq!(m.pipelines["tomato-cloud"].slots(), vec![(Slot::ColorClassifier, "svm")]);
+        assert_eq!(m.pipelines["tomato-cloud"].slots(), vec![("color_classifier", "svm")]);
         let (model, reason) =
             model_error(&text.replace("role = \"color_classifier\"", "role = \"detector\""));
         assert_eq!(model, "svm");
         assert!(reason.contains("cannot play role detector"), "{reason}");
-        let (pipeline, reason) =
-            pipeline_error(&text.replace("color_classifier = \"svm\"", "color_classifier = \"tomato-det\""));
-        assert_eq!(pipeline, "tomato-cloud");
-        assert!(reason.contains("expected color_classifier"), "{reason}");
     }
 
     #[test]
@@ -548,11 +517,25 @@ segmenter = "grape-stem"
     }
 
     #[test]
-    fn pipeline_slot_with_the_wrong_role() {
+    fn a_slot_takes_any_declared_model_and_leaves_the_fit_to_the_resolver() {
         let text = GOOD.replace("segmenter = \"grape-stem\"", "segmenter = \"pedicel-kpt\"");
-        let (pipeline, reason) = pipeline_error(&text);
-        assert_eq!(pipeline, "grape");
-        assert!(reason.contains("role keypoints, expected semantic_segmenter"), "{reason}");
+        let m = Manifest::parse(&text).expect("the manifest names declared models");
+        assert_eq!(m.pipelines["grape"].choice().segmenter.as_deref(), Some("pedicel-kpt"));
+    }
+
+    #[test]
+    fn an_instance_segmenter_fills_the_detector_slot() {
+        let entry = PipelineEntry { instance_segmenter: Some("seg".into()), ..PipelineEntry::default() };
+        assert_eq!(entry.slots(), vec![("instance_segmenter", "seg")]);
+        assert_eq!(entry.choice(), ModelChoice { detector: Some("seg".into()), ..ModelChoice::default() });
+        let both = PipelineEntry { detector: Some("det".into()), ..entry };
+        assert_eq!(both.choice().detector.as_deref(), Some("det"));
+        let (pipeline, reason) = pipeline_error(&format!("{GOOD}\n[pipelines.apple]\n"));
+        assert_eq!(pipeline, "apple");
+        assert!(
+            reason.contains("keys: detector, keypoints, segmenter, instance_segmenter, color_classifier"),
+            "{reason}"
+        );
     }
 
     #[test]

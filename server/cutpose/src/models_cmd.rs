@@ -8,8 +8,6 @@ use cutpose_core::formats::ModelSpec;
 use cutpose_core::pipeline::{ModelChoice, PipelineKind, resolve_models};
 use cutpose_engine::{EngineOptions, ModelCheck, PipelineEntry, Repository};
 
-use crate::serve::model_choice;
-
 /// Prints every model of the repository (a table, or JSON).
 pub fn list(repo: &Path, opts: &EngineOptions, json: bool) -> anyhow::Result<ExitCode> {
     let repository = Repository::open(repo, opts)?;
@@ -46,8 +44,7 @@ pub fn list(repo: &Path, opts: &EngineOptions, json: bool) -> anyhow::Result<Exi
         }
     }
     for (name, p) in repository.pipelines() {
-        let slots: Vec<String> =
-            p.slots().iter().map(|(slot, model)| format!("{}={model}", slot.key())).collect();
+        let slots: Vec<String> = p.slots().iter().map(|(key, model)| format!("{key}={model}")).collect();
         println!("pipeline {name}: {}", slots.join(" "));
     }
     Ok(ExitCode::SUCCESS)
@@ -96,15 +93,15 @@ fn check_pipeline(
     models: &[ModelCheck],
     specs: &HashMap<String, ModelSpec>,
 ) -> Result<(), String> {
-    for (slot, model) in table.slots() {
+    for (key, model) in table.slots() {
         if let Some(m) = models.iter().find(|m| m.name == model)
             && m.result.is_err()
         {
-            return Err(format!("its {} '{model}' failed to load", slot.key()));
+            return Err(format!("its {key} '{model}' failed to load"));
         }
     }
     let kind: PipelineKind = name.parse()?;
-    let defaults = model_choice(table);
+    let defaults = table.choice();
     resolve_models(kind, specs, Some(&defaults), &ModelChoice::default())
         .map(|_| ())
         .map_err(|e| e.to_string())

@@ -11,7 +11,7 @@ use std::time::Duration;
 use anyhow::Context;
 use cutpose_core::engine::Engine;
 use cutpose_core::pipeline::{ModelChoice, PipelineKind};
-use cutpose_engine::{EngineOptions, OrtEngine, PipelineEntry, Repository};
+use cutpose_engine::{EngineOptions, OrtEngine, Repository};
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 
@@ -79,20 +79,9 @@ pub fn pipeline_defaults(repo: &Repository) -> anyhow::Result<BTreeMap<PipelineK
         .iter()
         .map(|(name, entry)| {
             let kind: PipelineKind = name.parse().map_err(|e| anyhow::anyhow!("[pipelines.{name}]: {e}"))?;
-            Ok((kind, model_choice(entry)))
+            Ok((kind, entry.choice()))
         })
         .collect()
-}
-
-/// A manifest pipeline table's models by slot (an `instance_segmenter` is a detector that
-/// also gives masks).
-pub fn model_choice(entry: &PipelineEntry) -> ModelChoice {
-    ModelChoice {
-        detector: entry.detector.clone().or_else(|| entry.instance_segmenter.clone()),
-        keypoints: entry.keypoints.clone(),
-        segmenter: entry.segmenter.clone(),
-        color_classifier: entry.color_classifier.clone(),
-    }
 }
 
 /// Resolves when SIGTERM or Ctrl-C arrives.

@@ -345,16 +345,6 @@ fn is_box_format(format: ModelFormat) -> bool {
     )
 }
 
-fn role_name(role: ModelRole) -> &'static str {
-    match role {
-        ModelRole::Detector => "detector",
-        ModelRole::Keypoints => "keypoints",
-        ModelRole::InstanceSegmenter => "instance_segmenter",
-        ModelRole::SemanticSegmenter => "semantic_segmenter",
-        ModelRole::ColorClassifier => "color_classifier",
-    }
-}
-
 /// Resolves `kind`'s models: the repository's `defaults` (its `[pipelines.NAME]` table, if
 /// any) with `overrides` (a request's named models) on top, every model looked up in `specs`
 /// and checked for its slot.
@@ -403,7 +393,7 @@ impl<'a> Resolver<'a> {
             pipeline: self.kind,
             slot: slot.key(),
             model: spec.name.clone(),
-            role: role_name(spec.role),
+            role: spec.role.as_str(),
             format: spec.format,
             needs,
         }
