@@ -11,6 +11,7 @@
 use cutpose_core::grape::synthetic::{ColourSegmenter, planted_spec};
 use cutpose_core::grape::vineyard::{VineScene, VineSceneKind};
 use cutpose_core::grape::{GrapeMethod, GrapeParams, grape_cut_points};
+use cutpose_core::pipeline::Timings;
 
 #[derive(Default)]
 struct Tally {
@@ -83,13 +84,15 @@ fn main() {
         for seed in 1000..1000 + seeds {
             let scene = VineScene::render(kind, seed);
             let (dets, idx) = scene.detections();
-            let results = match grape_cut_points(&scene.frame, &dets, &spec, &engine, &params) {
-                Ok(r) => r,
-                Err(e) => {
-                    eprintln!("pipeline failed on {} seed {seed}: {e}", kind.name());
-                    std::process::exit(1);
-                }
-            };
+            let results =
+                match grape_cut_points(&scene.frame, &dets, &spec, &engine, &params, &mut Timings::default())
+                {
+                    Ok(r) => r,
+                    Err(e) => {
+                        eprintln!("pipeline failed on {} seed {seed}: {e}", kind.name());
+                        std::process::exit(1);
+                    }
+                };
             for (r, &i) in results.iter().zip(&idx) {
                 let truth = &scene.clusters[i];
                 match r.method {

@@ -1,14 +1,15 @@
 //! Times the grape pipeline's own work per 640×480 frame: ROI preprocessing and everything
 //! after the model (labels, regions, depth statistic, fallbacks, orientation). The model is
 //! the colour-segmenter fake; the time spent inside it is measured separately by the
-//! pipeline (`GrapeTimings::inference_s`) and left out of the figures.
+//! pipeline (its `infer:<model>` stage) and left out of the figures.
 //!
 //! `cargo run --release -p cutpose-core --example grape_bench [-- ITERATIONS]`
 
 use std::time::Instant;
 
 use cutpose_core::grape::synthetic::{ColourSegmenter, SceneKind, planted_spec, standard_scene};
-use cutpose_core::grape::{GrapeParams, GrapeTimings, grape_cut_points_timed};
+use cutpose_core::grape::{GrapeParams, grape_cut_points};
+use cutpose_core::pipeline::Timings;
 
 fn percentile_ms(sorted_s: &[f64], q: f64) -> f64 {
     let i = ((sorted_s.len() - 1) as f64 * q).round() as usize;
@@ -33,10 +34,11 @@ fn main() {
         for targets in [1usize, 4] {
             let (frame, det) = standard_scene(kind);
             let dets = vec![det; targets];
-            let mut runs: Vec<GrapeTimings> = Vec::with_capacity(iterations);
+            let mut runs: Vec<Timings> = Vec::with_capacity(iterations);
             let mut method = String::new();
             for i in 0..iterations + 5 {
-                let (results, t) = match grape_cut_points_timed(&frame, &dets, &spec, &engine, &params) {
+                let mut t = Timings::default();
+                let results = match grape_cut_points(&frame, &dets, &spec, &engine, &params, &mut t) {
                     Ok(r) => r,
                     Err(e) => {
                         eprintln!("pipeline failed: {e}");
@@ -50,10 +52,13 @@ fn main() {
                     runs.push(t);
                 }
             }
-            let mut pre: Vec<f64> = runs.iter().map(|t| t.preprocess_s).collect();
-            let mut post: Vec<f64> = runs.iter().map(|t| t.postprocess_s).collect();
-            let mut own: Vec<f64> = runs.iter().map(|t| t.preprocess_s + t.postprocess_s).collect();
-            let mut model: Vec<f64> = runs.iter().map(|t| t.inference_s).collect();
+            // Timings are in milliseconds; the percentiles below take seconds.
+            let stage_s =
+                |stage: &str| -> Vec<f64> { runs.iter().map(|t| t.total_of(stage) / 1e3).collect() };
+            let mut pre = stage_s("preprocess");
+            let mut post = stage_s("postprocess");
+            let mut own: Vec<f64> = pre.iter().zip(&post).map(|(a, b)| a + b).collect();
+            let mut model = stage_s(&format!("infer:{}", spec.name));
             for v in [&mut pre, &mut post, &mut own, &mut model] {
                 v.sort_unstable_by(f64::total_cmp);
             }
@@ -73,6 +78,6 @@ fn main() {
     }
     let started = Instant::now();
     let (frame, det) = standard_scene(SceneKind::StemAndBranch);
-    let _ = grape_cut_points_timed(&frame, &[det], &spec, &engine, &params);
+    let _ = grape_cut_points(&frame, &[det], &spec, &engine, &params, &mut Timings::default());
     println!("one cold call (scene already built): {:.3} ms", started.elapsed().as_secs_f64() * 1e3);
 }

@@ -78,6 +78,81 @@ pub fn direction_from_yaw_pitch_deg(yaw_deg: f64, pitch_deg: f64) -> Vector3<f64
     Vector3::new(-t.sin() * p.cos(), -t.cos() * p.cos(), -p.sin())
 }
 
+/// What produced a pose: every method any pipeline writes into [`CutPose::method`]. The
+/// wire names (JSON, gRPC strings, score outputs) are the kebab-case ones of [`Self::as_str`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum PoseMethod {
+    /// P1 (tomato): the pedicel fitted through the keypoints' depth pixels.
+    KeypointsFit,
+    /// P1 (tomato): depth sampled at the abscission and calyx keypoints.
+    KeypointsSample,
+    /// P2 (grape): from a segmented cut-point (stem) region.
+    Segmented,
+    /// P2 (grape): midway between the cluster's top point and the near branch.
+    GrapeBranch,
+    /// P2 (grape): above and behind the cluster's top point.
+    GrapeOnly,
+    /// P3 (apple): the grasp pose at the fitted sphere's centre.
+    SphereHough,
+    /// Tomato point clouds: the energy-minimising cut on the peduncle.
+    CloudEnergy,
+}
+
+impl PoseMethod {
+    /// Every method.
+    pub const ALL: [PoseMethod; 7] = [
+        PoseMethod::KeypointsFit,
+        PoseMethod::KeypointsSample,
+        PoseMethod::Segmented,
+        PoseMethod::GrapeBranch,
+        PoseMethod::GrapeOnly,
+        PoseMethod::SphereHough,
+        PoseMethod::CloudEnergy,
+    ];
+
+    /// The wire name (what serde writes).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PoseMethod::KeypointsFit => "keypoints-fit",
+            PoseMethod::KeypointsSample => "keypoints-sample",
+            PoseMethod::Segmented => "segmented",
+            PoseMethod::GrapeBranch => "grape-branch",
+            PoseMethod::GrapeOnly => "grape-only",
+            PoseMethod::SphereHough => "sphere-hough",
+            PoseMethod::CloudEnergy => "cloud-energy",
+        }
+    }
+
+    /// The grape method, when this is one (the tracker's multi-frame selection needs it).
+    pub fn grape(self) -> Option<crate::grape::GrapeMethod> {
+        use crate::grape::GrapeMethod;
+        match self {
+            PoseMethod::Segmented => Some(GrapeMethod::Segmented),
+            PoseMethod::GrapeBranch => Some(GrapeMethod::GrapeBranch),
+            PoseMethod::GrapeOnly => Some(GrapeMethod::GrapeOnly),
+            _ => None,
+        }
+    }
+}
+
+impl From<crate::grape::GrapeMethod> for PoseMethod {
+    fn from(m: crate::grape::GrapeMethod) -> Self {
+        use crate::grape::GrapeMethod;
+        match m {
+            GrapeMethod::Segmented => PoseMethod::Segmented,
+            GrapeMethod::GrapeBranch => PoseMethod::GrapeBranch,
+            GrapeMethod::GrapeOnly => PoseMethod::GrapeOnly,
+        }
+    }
+}
+
+impl std::fmt::Display for PoseMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// A cut pose as the API returns it: metres and unit quaternions, camera frame, and the
 /// same in the robot base frame when the caller gave `base_from_camera`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -95,7 +170,7 @@ pub struct CutPose {
     /// Pitch, degrees (module doc).
     pub pitch_deg: f64,
     /// What produced this pose (`keypoints-fit`, `keypoints-sample`, `segmented`, …).
-    pub method: String,
+    pub method: PoseMethod,
     /// Pedicel length |A − C|, metres, when known.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pedicel_length_m: Option<f64>,
@@ -121,7 +196,7 @@ pub struct CutPose {
 
 impl CutPose {
     /// The pose at `position` with frame `camera_from_pedicel`, produced by `method`.
-    pub fn new(position: &Point3<f64>, camera_from_pedicel: &Rotation3<f64>, method: &str) -> Self {
+    pub fn new(position: &Point3<f64>, camera_from_pedicel: &Rotation3<f64>, method: PoseMethod) -> Self {
         let q = UnitQuaternion::from_rotation_matrix(camera_from_pedicel);
         let m = camera_from_pedicel.matrix();
         let y = m.column(1).into_owned();
@@ -137,7 +212,7 @@ impl CutPose {
             direction: [y.x, y.y, y.z],
             yaw_deg,
             pitch_deg,
-            method: method.to_string(),
+            method,
             pedicel_length_m: None,
             direction_std_deg: None,
             position_std_m: None,
@@ -152,7 +227,7 @@ impl CutPose {
     pub fn from_pedicel(
         abscission: &Point3<f64>,
         calyx: &Point3<f64>,
-        method: &str,
+        method: PoseMethod,
     ) -> Result<Self, PoseError> {
         let r = camera_from_pedicel(abscission, calyx)?;
         let cut_point = calyx + (abscission - calyx) * 0.5;
@@ -226,6 +301,31 @@ mod tests {
     }
 
     #[test]
+    fn methods_keep_their_wire_names() {
+        let names: Vec<&str> = PoseMethod::ALL.iter().map(|m| m.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "keypoints-fit",
+                "keypoints-sample",
+                "segmented",
+                "grape-branch",
+                "grape-only",
+                "sphere-hough",
+                "cloud-energy"
+            ]
+        );
+        for m in PoseMethod::ALL {
+            assert_eq!(serde_json::to_value(m).expect("json"), serde_json::json!(m.as_str()));
+            assert_eq!(serde_json::from_value::<PoseMethod>(serde_json::json!(m.as_str())).expect("back"), m);
+            assert_eq!(m.grape().map(PoseMethod::from), m.grape().is_some().then_some(m));
+        }
+        let grape: Vec<_> = PoseMethod::ALL.iter().filter_map(|m| m.grape()).collect();
+        assert_eq!(grape, crate::grape::GrapeMethod::BY_PRIORITY);
+        assert!(serde_json::from_str::<PoseMethod>(r#""keypoints""#).is_err());
+    }
+
+    #[test]
     fn frame_is_right_handed_and_orthonormal() {
         let a = Point3::new(0.01, -0.03, 0.49);
         let c = Point3::new(0.0, 0.0, 0.5);
@@ -280,7 +380,7 @@ mod tests {
     fn cut_point_is_the_midpoint_and_quaternion_matches_matrix() {
         let a = Point3::new(0.02, -0.05, 0.40);
         let c = Point3::new(0.0, -0.02, 0.42);
-        let pose = CutPose::from_pedicel(&a, &c, "test").expect("pose");
+        let pose = CutPose::from_pedicel(&a, &c, PoseMethod::KeypointsFit).expect("pose");
         assert!(close(pose.position[0], 0.01, 1e-12));
         assert!(close(pose.position[1], -0.035, 1e-12));
         assert!(close(pose.position[2], 0.41, 1e-12));
@@ -300,9 +400,13 @@ mod tests {
         // Base = camera rotated 90° about z, shifted 1 m along x.
         let rows = [[0.0, -1.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
         let t = rigid_from_rows(&rows).expect("rigid");
-        let pose = CutPose::from_pedicel(&Point3::new(0.1, -0.02, 0.5), &Point3::new(0.1, 0.0, 0.5), "t")
-            .expect("pose")
-            .with_base(&t);
+        let pose = CutPose::from_pedicel(
+            &Point3::new(0.1, -0.02, 0.5),
+            &Point3::new(0.1, 0.0, 0.5),
+            PoseMethod::KeypointsFit,
+        )
+        .expect("pose")
+        .with_base(&t);
         let p = pose.position_base.expect("base");
         assert!(close(p[0], 1.0 + 0.01, 1e-12) && close(p[1], 0.1, 1e-12) && close(p[2], 0.5, 1e-12));
         let d = pose.direction_base.expect("base");

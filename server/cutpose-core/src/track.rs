@@ -26,10 +26,11 @@
 //! in the robot base frame when the request gives `base_from_camera` (so a camera moving
 //! with the arm does not move the tracks), else in the camera frame.
 
-use nalgebra::Point3;
+use nalgebra::{Isometry3, Point3};
 
 use crate::grape::temporal::DEFAULT_WINDOW_FRAMES;
 use crate::grape::{GrapeMethod, GrapeSupport, MultiFrameSelector};
+use crate::target::Target;
 use crate::temporal::{DEFAULT_DT_S, DEFAULT_TAU_S, LowPass};
 
 /// Gates and time constants of a [`Tracker`].
@@ -131,6 +132,21 @@ pub struct Observation {
     pub grape_support: Option<GrapeSupport>,
 }
 
+impl Observation {
+    /// A pipeline's target as the tracker sees it: class, box, the tracked point (cut point,
+    /// else grasp point; [`Target::tracked_point`]) in the camera frame or, `in_base`, the
+    /// robot base frame, and for grape targets the method and support of the cut pose.
+    pub fn from_target(target: &Target, in_base: bool) -> Self {
+        Self {
+            class_id: target.class_id,
+            bbox: target.bbox,
+            point: target.tracked_point(in_base),
+            grape_method: target.cut_pose.as_ref().and_then(|p| p.method.grape()),
+            grape_support: GrapeSupport::of_target(target),
+        }
+    }
+}
+
 /// What the tracker says about one observation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackEstimate {
@@ -148,6 +164,26 @@ pub struct TrackEstimate {
     pub point_raw: Option<[f64; 3]>,
     /// True when this observation started the track.
     pub is_new: bool,
+}
+
+impl TrackEstimate {
+    /// The filtered point as `(camera frame, base frame)`. A tracker fed base-frame points
+    /// ([`Observation::from_target`] with `in_base`) is given the `base_from_camera` of the
+    /// frame, and the camera-frame point is its inverse image; without it the tracker's
+    /// points are in the camera frame and there is no base-frame point.
+    pub fn filtered_point(
+        &self,
+        base_from_camera: Option<&Isometry3<f64>>,
+    ) -> (Option<[f64; 3]>, Option<[f64; 3]>) {
+        match (self.point, base_from_camera) {
+            (None, _) => (None, None),
+            (Some(p), None) => (Some(p), None),
+            (Some(p), Some(base)) => {
+                let c = base.inverse_transform_point(&Point3::from(p));
+                (Some([c.x, c.y, c.z]), Some(p))
+            }
+        }
+    }
 }
 
 /// One live track.
@@ -573,5 +609,55 @@ mod tests {
         assert_eq!(c.validate(), Err(TrackerConfigError::NonFinite("tau_s")));
         let c = TrackerConfig { max_unseen_s: -1.0, ..Default::default() };
         assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn targets_become_observations_in_the_frame_asked_and_estimates_come_back() {
+        use crate::boxes::{BBox, Detection};
+        use crate::pose::{CutPose, PoseMethod};
+        use nalgebra::{Rotation3, Translation3, UnitQuaternion, Vector3};
+
+        let det = Detection {
+            bbox: BBox { x1: 10.0, y1: 20.0, x2: 50.0, y2: 80.0 },
+            score: 0.9,
+            class_id: 2,
+            index: 0,
+        };
+        let base = Isometry3::from_parts(
+            Translation3::new(1.0, -2.0, 0.5),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3),
+        );
+        let mut grape = Target::detected("grape".into(), &det);
+        let pose = CutPose::new(&Point3::new(0.1, 0.2, 0.6), &Rotation3::identity(), PoseMethod::GrapeBranch);
+        grape.cut_pose = Some(pose.with_base(&base));
+        grape.extra.insert("unreliable".into(), serde_json::json!(true));
+
+        let cam = Observation::from_target(&grape, false);
+        assert_eq!((cam.class_id, cam.bbox), (2, [10.0, 20.0, 50.0, 80.0]));
+        assert_eq!(cam.point, Some([0.1, 0.2, 0.6]));
+        assert_eq!(cam.grape_method, Some(GrapeMethod::GrapeBranch));
+        assert_eq!(cam.grape_support, Some(GrapeSupport { support_px: 0, reliable: false }));
+        let in_base = Observation::from_target(&grape, true);
+        let want = base * Point3::new(0.1, 0.2, 0.6);
+        assert_eq!(in_base.point, Some([want.x, want.y, want.z]));
+
+        // A tomato pose is no grape method; a target without a pose has no point.
+        let mut tomato = Target::detected("tomato".into(), &det);
+        tomato.cut_pose =
+            Some(CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), PoseMethod::KeypointsFit));
+        assert_eq!(Observation::from_target(&tomato, false).grape_method, None);
+        let bare = Observation::from_target(&Target::detected("tomato".into(), &det), false);
+        assert_eq!((bare.point, bare.grape_method, bare.grape_support), (None, None, None));
+
+        // τ = 0: the estimate is the observation; back in the camera frame by the inverse.
+        let mut t = Tracker::new(TrackerConfig { tau_s: 0.0, ..TrackerConfig::default() });
+        let e = t.update(None, &[in_base])[0];
+        let (camera, base_point) = e.filtered_point(Some(&base));
+        assert_eq!(base_point, in_base.point);
+        let c = camera.expect("camera point");
+        assert!(c.iter().zip([0.1, 0.2, 0.6]).all(|(a, b)| (a - b).abs() < 1e-12), "{c:?}");
+        assert_eq!(e.filtered_point(None), (in_base.point, None));
+        let mut fresh = Tracker::new(TrackerConfig::default());
+        assert_eq!(fresh.update(None, &[bare])[0].filtered_point(Some(&base)), (None, None));
     }
 }

@@ -24,14 +24,14 @@ use nalgebra::{Isometry3, Point3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
 use crate::fusion::sphere::{Sphere, SphereFitParams, fit_sphere_robust};
-use crate::pose::CutPose;
+use crate::pose::{CutPose, PoseMethod};
 
 pub use grasp::{Grasp, Weighting, grasp_orientation};
 pub use hough::{HoughParams, HoughSphere, sphere_hough};
 pub use octree::{Obstacle, ObstacleLabels, OctreeParams, obstacle_boxes};
 
 /// The method name grasp poses of this pipeline carry.
-pub const GRASP_METHOD: &str = "sphere-hough";
+pub const GRASP_METHOD: PoseMethod = PoseMethod::SphereHough;
 
 /// Constants of the fruit modelling. Seed 004 names its steps but gives no constants for
 /// them except the ±60° clamp; ours are chosen for a RealSense D435-class camera at

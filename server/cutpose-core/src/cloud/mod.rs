@@ -44,7 +44,7 @@ use serde_json::{Map, Value, json};
 
 use crate::camera::CameraIntrinsics;
 use crate::pipeline::Timings;
-use crate::pose::{CutPose, frame_from_direction};
+use crate::pose::{CutPose, PoseMethod, frame_from_direction};
 use crate::target::{Target, finite};
 
 pub use file::{CloudFileError, CloudFormat, read_cloud, sniff};
@@ -54,7 +54,7 @@ pub use point::{DepthRange, PointXyzRgb, points_from_frame};
 pub use svm::{ColorClassifier, ColorSample, TrainParams, train_linear_svm};
 
 /// The method named in the cut poses of this pipeline.
-pub const METHOD: &str = "cloud-energy";
+pub const METHOD: PoseMethod = PoseMethod::CloudEnergy;
 
 /// The class name of its targets.
 pub const TARGET_CLASS: &str = "tomato-bunch";

@@ -53,6 +53,7 @@ use serde::{Deserialize, Serialize};
 use crate::boxes::BBox;
 use crate::camera::{CameraError, CameraIntrinsics};
 use crate::depth::{DepthImage, DepthSampling};
+use crate::pose::PoseMethod;
 
 pub use line::{LineFit, LineFitParams, fit_line_robust, keypoint_plane_normal};
 pub use sphere::{RayPrior, Sphere, SphereFit, SphereFitParams, fit_sphere_algebraic, fit_sphere_robust};
@@ -83,10 +84,10 @@ impl std::str::FromStr for DepthFusion {
     }
 }
 
-/// Method names written into [`FusedPedicel::method`] and the cut pose.
-pub const METHOD_FIT: &str = "keypoints-fit";
-/// See [`METHOD_FIT`].
-pub const METHOD_SAMPLE: &str = "keypoints-sample";
+/// The method of [`FusedPedicel::method`] and the cut pose for [`DepthFusion::Fit`].
+pub const METHOD_FIT: PoseMethod = PoseMethod::KeypointsFit;
+/// The method for [`DepthFusion::Sample`].
+pub const METHOD_SAMPLE: PoseMethod = PoseMethod::KeypointsSample;
 
 /// Keypoint names used in errors and reasons, in the model's order.
 pub const KEYPOINT_NAMES: [&str; 4] = ["branch", "abscission", "calyx", "fruit_center"];
@@ -297,8 +298,8 @@ pub struct FusedPedicel {
     pub support_px: usize,
     /// Why this target should not be trusted, when its uncertainty is too large.
     pub unreliable: Option<String>,
-    /// `"keypoints-fit"` or `"keypoints-sample"`.
-    pub method: &'static str,
+    /// [`METHOD_FIT`] or [`METHOD_SAMPLE`].
+    pub method: PoseMethod,
     /// The 2D keypoints the fit moved onto the stem's and fruit's depth pixels, in the
     /// model's order (branch, abscission, calyx, fruit centre), pixels; `None` where a
     /// keypoint was not refined (always for `sample`).

@@ -14,7 +14,8 @@
 //!    grape & branch > grape-only;
 //! 6. the stem direction from the segmented stem's 3D points ([`orientation`]); a fallback
 //!    point gets the vertical direction, said so in `extra.orientation`;
-//! 7. across frames: [`temporal::MultiFrameSelector`] (8 frames) and [`temporal::LowPass`].
+//! 7. across frames: [`temporal::MultiFrameSelector`] (8 frames), then the tracker's
+//!    low-pass ([`crate::temporal::LowPass`]).
 //!
 //! # Layout
 //! - [`roi`] — ROI placement and the model input.
@@ -24,7 +25,7 @@
 //! - [`fallback`] — grape-only, outlier removal, Euclidean clustering, near branch.
 //! - [`orientation`] — principal axis of the stem points.
 //! - [`plausible`] — whether a segmented region can be this cluster's stem.
-//! - [`temporal`] — multi-frame selection and the low-pass filter.
+//! - [`temporal`] — multi-frame selection.
 //! - `synthetic` — the planted colour segmenter as a fake engine and synthetic scenes
 //!   (tests and the benchmark: `cfg(test)` or the `testing` feature).
 //! - `vineyard` — rendered vineyard scenes with known stems (tests and the accuracy
@@ -54,7 +55,8 @@ use crate::camera::{CameraError, CameraIntrinsics};
 use crate::engine::{Engine, EngineError};
 use crate::formats::ModelSpec;
 use crate::frame::Frame;
-use crate::pose::{CutPose, frame_from_direction};
+use crate::pipeline::Timings;
+use crate::pose::{CutPose, PoseMethod, frame_from_direction};
 use crate::target::Target;
 
 use depth_stats::{DepthSampler, DepthStatParams, PixelDepth, RegionDepth, region_depth};
@@ -62,7 +64,7 @@ use regions::{Region, RegionVerdict};
 use roi::Roi;
 use segment::{LabelMap, SegClasses};
 
-pub use temporal::{GrapeSupport, LowPass, MultiFrameSelector, Selection};
+pub use temporal::{GrapeSupport, MultiFrameSelector, Selection};
 
 /// The class name targets of this pipeline carry (the caller may overwrite it with the
 /// detector's own name for the class).
@@ -85,18 +87,9 @@ impl GrapeMethod {
     pub const BY_PRIORITY: [GrapeMethod; 3] =
         [GrapeMethod::Segmented, GrapeMethod::GrapeBranch, GrapeMethod::GrapeOnly];
 
-    /// The method named `name` (the cut pose's `method`), if it is a grape method.
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::BY_PRIORITY.into_iter().find(|m| m.as_str() == name)
-    }
-
-    /// The name written into the cut pose's `method`.
+    /// The name written into the cut pose's `method` ([`PoseMethod`]'s).
     pub fn as_str(&self) -> &'static str {
-        match self {
-            GrapeMethod::Segmented => "segmented",
-            GrapeMethod::GrapeBranch => "grape-branch",
-            GrapeMethod::GrapeOnly => "grape-only",
-        }
+        PoseMethod::from(*self).as_str()
     }
 }
 
@@ -291,48 +284,18 @@ pub struct GrapeResult {
     pub cut_point_px: Option<[f64; 2]>,
 }
 
-/// Seconds spent per stage on one frame.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
-pub struct GrapeTimings {
-    /// ROI crops, resize and normalisation.
-    pub preprocess_s: f64,
-    /// Inside the engine.
-    pub inference_s: f64,
-    /// Everything after the model: labels, regions, depth, fallbacks, orientation.
-    pub postprocess_s: f64,
-}
-
-impl GrapeTimings {
-    /// As the pipelines' stage timings: `preprocess`, `infer:<seg_model>`, `postprocess` (ms).
-    pub fn to_stages(&self, seg_model: &str) -> crate::pipeline::Timings {
-        let mut t = crate::pipeline::Timings::default();
-        t.add("preprocess", self.preprocess_s * 1e3);
-        t.add(&format!("infer:{seg_model}"), self.inference_s * 1e3);
-        t.add("postprocess", self.postprocess_s * 1e3);
-        t
-    }
-}
-
 /// The cut points of a frame's grape clusters (module doc). One segmentation run (chunks of
-/// `seg.max_batch`) covers all targets.
+/// `seg.max_batch`) covers all targets. The time spent is added to `timings`: `preprocess`
+/// (ROI crops, resize, normalisation), `infer:<seg model>` (inside the engine) and
+/// `postprocess` (labels, regions, depth, fallbacks, orientation).
 pub fn grape_cut_points(
     frame: &Frame,
     detections: &[Detection],
     seg: &ModelSpec,
     engine: &dyn Engine,
     params: &GrapeParams,
+    timings: &mut Timings,
 ) -> Result<Vec<GrapeResult>, GrapeError> {
-    grape_cut_points_timed(frame, detections, seg, engine, params).map(|(r, _)| r)
-}
-
-/// [`grape_cut_points`] with the time spent per stage.
-pub fn grape_cut_points_timed(
-    frame: &Frame,
-    detections: &[Detection],
-    seg: &ModelSpec,
-    engine: &dyn Engine,
-    params: &GrapeParams,
-) -> Result<(Vec<GrapeResult>, GrapeTimings), GrapeError> {
     params.validate()?;
     let classes = SegClasses::from_spec(seg)?;
     if let Some(d) = &frame.depth
@@ -391,12 +354,10 @@ pub fn grape_cut_points_timed(
             },
         })
         .collect();
-    let timings = GrapeTimings {
-        preprocess_s: ((segmented_at - started).as_secs_f64() - engine_s).max(0.0),
-        inference_s: engine_s,
-        postprocess_s: segmented_at.elapsed().as_secs_f64(),
-    };
-    Ok((results, timings))
+    timings.add("preprocess", ((segmented_at - started).as_secs_f64() - engine_s).max(0.0) * 1e3);
+    timings.add(&format!("infer:{}", seg.name), engine_s * 1e3);
+    timings.add("postprocess", segmented_at.elapsed().as_secs_f64() * 1e3);
+    Ok(results)
 }
 
 fn base_target(det: &Detection, reason: Option<String>) -> Target {
@@ -802,7 +763,7 @@ impl Context<'_> {
         if orientation == "assumed-vertical" {
             notes.push("orientation assumed vertical".into());
         }
-        let mut pose = CutPose::new(&found.point, &rotation, found.method.as_str());
+        let mut pose = CutPose::new(&found.point, &rotation, found.method.into());
         pose.support_px = Some(found.support_px);
         pose.position_std_m = Some(found.position_std_m);
         let px =

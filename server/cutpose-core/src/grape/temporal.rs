@@ -1,106 +1,21 @@
-//! Across frames: the 8-frame method selection and the first-order low-pass filter
-//! (SPEC P2 steps 5–6, seed 001 §2.2.4 eqs 12–17).
+//! Across frames: the 8-frame method selection (SPEC P2 step 5, seed 001 §2.2.4).
 //!
-//! Both are plain state machines for **one** target; whoever tracks targets across a stream
-//! (the gRPC stream tracker) keeps one of each per track and feeds it that track's results.
-//! The intended order is selector → low-pass: the selector picks a method and a robust point
-//! over the window, the filter smooths what the robot is sent.
+//! A plain state machine for **one** target; whoever tracks targets across a stream (the
+//! tracker, [`crate::track`]) keeps one per track and feeds it that track's results. The
+//! order is selector → low-pass ([`crate::temporal::LowPass`], SPEC P2 step 6): the selector
+//! picks a method and a robust point over the window, the filter smooths what the robot is
+//! sent.
 
 use std::collections::VecDeque;
 
 use nalgebra::Point3;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use super::{GrapeMethod, GrapeResult};
 use crate::target::Target;
 
-/// Sampling period used when timestamps are missing or not increasing, seconds (30 Hz).
-pub const DEFAULT_PERIOD_S: f64 = 0.033;
-/// Seed 001's time constant, seconds.
-pub const DEFAULT_TAU_S: f64 = 0.066;
 /// Seed 001 selects over 8 frames.
 pub const DEFAULT_WINDOW_FRAMES: usize = 8;
-
-/// The first-order low-pass of SPEC P2 step 6 ([`crate::temporal::LowPass`], shared with the
-/// stream tracker) driven by frame timestamps:
-///
-/// `out_k = (T·(in_k + in_{k−1}) − (T − 2τ)·out_{k−1}) / (T + 2τ)`
-///
-/// with `T` the time since the previous sample (from timestamps; [`DEFAULT_PERIOD_S`] when
-/// a timestamp is missing or not after the previous one). The first sample passes through.
-///
-/// The bilinear pole `(T − 2τ)/(T + 2τ)` tends to −1 as `T` grows, so after a pause the
-/// filter would ring; a gap longer than `reset_gap_s` restarts it at the new sample instead.
-/// Non-finite samples are ignored (the state is kept) so no NaN ever comes out.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LowPass {
-    /// Time constant τ, seconds.
-    pub tau_s: f64,
-    /// Period used without usable timestamps, seconds.
-    pub default_period_s: f64,
-    /// Gap after which the filter restarts, seconds.
-    pub reset_gap_s: f64,
-    #[serde(skip)]
-    state: Option<(crate::temporal::LowPass<3>, Option<f64>)>,
-}
-
-impl Default for LowPass {
-    fn default() -> Self {
-        Self::new(DEFAULT_TAU_S)
-    }
-}
-
-impl LowPass {
-    /// A filter with time constant `tau_s`, the 30 Hz fallback period and a 0.5 s reset gap.
-    pub fn new(tau_s: f64) -> Self {
-        Self { tau_s, default_period_s: DEFAULT_PERIOD_S, reset_gap_s: 0.5, state: None }
-    }
-
-    /// Forgets the past: the next sample passes through.
-    pub fn reset(&mut self) {
-        self.state = None;
-    }
-
-    /// The last output, if any.
-    pub fn output(&self) -> Option<Point3<f64>> {
-        self.state.as_ref().and_then(|(f, _)| f.output()).map(Point3::from)
-    }
-
-    /// The sampling period between the previous sample and one at `timestamp_s`, seconds.
-    fn period_s(&self, previous: Option<f64>, timestamp_s: Option<f64>) -> f64 {
-        match (previous, timestamp_s) {
-            (Some(a), Some(b)) if (b - a).is_finite() && b > a => b - a,
-            _ => self.default_period_s,
-        }
-    }
-
-    /// Feeds one sample (camera frame, metres) taken at `timestamp_s` and returns the
-    /// filtered point; `None` only when the sample is not finite and nothing came before.
-    pub fn update(&mut self, input: Point3<f64>, timestamp_s: Option<f64>) -> Option<Point3<f64>> {
-        if !input.iter().all(|v| v.is_finite()) {
-            return self.output();
-        }
-        let timestamp_s = timestamp_s.filter(|t| t.is_finite());
-        let sample = [input.x, input.y, input.z];
-        let (t, restart) = match &self.state {
-            None => (self.default_period_s, true),
-            Some((_, previous)) => {
-                let t = self.period_s(*previous, timestamp_s);
-                (t, t > self.reset_gap_s)
-            }
-        };
-        if restart {
-            let mut f = crate::temporal::LowPass::<3>::new(self.tau_s);
-            f.update(sample, t);
-            self.state = Some((f, timestamp_s));
-            return Some(input);
-        }
-        let (filter, previous) = self.state.as_mut()?;
-        let out = filter.update(sample, t);
-        *previous = timestamp_s.or(previous.map(|p| p + t));
-        Some(Point3::from(out))
-    }
-}
 
 /// The method and point chosen over the window.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -277,49 +192,6 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-12
-    }
-
-    #[test]
-    fn low_pass_matches_the_formula_by_hand() {
-        // T = 0.033, τ = 0.066: T + 2τ = 0.165, T − 2τ = −0.099.
-        let mut f = LowPass::default();
-        let p = |x: f64| Point3::new(x, 2.0 * x, -x);
-        assert_eq!(f.update(p(0.0), Some(0.0)), Some(p(0.0)));
-        // out_1 = (0.033·(1 + 0) + 0.099·0)/0.165 = 0.2
-        let o1 = f.update(p(1.0), Some(0.033)).expect("out");
-        assert!(close(o1.x, 0.2) && close(o1.y, 0.4) && close(o1.z, -0.2));
-        // out_2 = (0.033·(1 + 1) + 0.099·0.2)/0.165 = (0.066 + 0.0198)/0.165 = 0.52
-        let o2 = f.update(p(1.0), Some(0.066)).expect("out");
-        assert!(close(o2.x, 0.52), "{}", o2.x);
-        // out_3 with T = 0.066 from timestamps: (0.066·2 − (0.066 − 0.132)·0.52)/(0.066 + 0.132)
-        let o3 = f.update(p(1.0), Some(0.132)).expect("out");
-        assert!(close(o3.x, (0.132 + 0.066 * 0.52) / 0.198), "{}", o3.x);
-    }
-
-    #[test]
-    fn low_pass_falls_back_to_the_default_period_and_converges() {
-        let mut f = LowPass::default();
-        f.update(Point3::origin(), None);
-        let o = f.update(Point3::new(1.0, 0.0, 0.0), None).expect("out");
-        assert!(close(o.x, 0.2));
-        // Timestamps going backwards use the default period too.
-        let mut g = LowPass::default();
-        g.update(Point3::origin(), Some(5.0));
-        assert!(close(g.update(Point3::new(1.0, 0.0, 0.0), Some(4.0)).expect("out").x, 0.2));
-        for _ in 0..200 {
-            g.update(Point3::new(1.0, 0.0, 0.0), None);
-        }
-        assert!((g.output().expect("out").x - 1.0).abs() < 1e-9);
-    }
-
-    #[test]
-    fn low_pass_restarts_after_a_pause_and_ignores_nan() {
-        let mut f = LowPass::default();
-        f.update(Point3::origin(), Some(0.0));
-        let o = f.update(Point3::new(1.0, 1.0, 1.0), Some(10.0)).expect("out");
-        assert_eq!(o, Point3::new(1.0, 1.0, 1.0));
-        assert_eq!(f.update(Point3::new(f64::NAN, 0.0, 0.0), Some(10.03)), Some(o));
-        assert_eq!(LowPass::default().update(Point3::new(f64::INFINITY, 0.0, 0.0), None), None);
     }
 
     #[test]

@@ -9,12 +9,20 @@ use crate::boxes::BBox;
 
 const MM: f64 = 0.001;
 
+/// The pipeline with the default parameters (timings dropped).
+fn cut_points(
+    frame: &Frame,
+    detections: &[Detection],
+    seg: &ModelSpec,
+    engine: &dyn Engine,
+) -> Result<Vec<GrapeResult>, GrapeError> {
+    grape_cut_points(frame, detections, seg, engine, &GrapeParams::default(), &mut Timings::default())
+}
+
 fn run(kind: SceneKind) -> GrapeResult {
     let (frame, det) = standard_scene(kind);
     let engine = ColourSegmenter::new();
-    let mut results =
-        grape_cut_points(&frame, &[det], &planted_spec("seg", 8), &engine, &GrapeParams::default())
-            .expect("pipeline");
+    let mut results = cut_points(&frame, &[det], &planted_spec("seg", 8), &engine).expect("pipeline");
     assert_eq!(results.len(), 1);
     assert_eq!(engine.runs(), 1);
     results.remove(0)
@@ -64,7 +72,7 @@ fn segmented_stem_gives_the_stem_centre() {
     let want = point(f64::from(u0 + u1 - 1) / 2.0, f64::from(v0 + v1 - 1) / 2.0, layout::STEM_Z_M);
     assert_on_axis(&r.cut_point.expect("point"), &want, f64::from(u1 - u0));
     let pose = r.target.cut_pose.as_ref().expect("pose");
-    assert_eq!(pose.method, "segmented");
+    assert_eq!(pose.method, PoseMethod::Segmented);
     // The painted stem is vertical at one depth: its principal axis is straight up.
     assert_eq!(r.target.extra["orientation"], "stem-axis-fit");
     assert!(
@@ -89,7 +97,7 @@ fn hidden_stem_falls_back_to_grape_and_branch() {
     let near = point(u, f64::from(layout::BRANCH_PX[3] - 1), layout::BRANCH_Z_M);
     let want = nalgebra::center(&top, &near);
     assert_near(&r.cut_point.expect("point"), &want, 3.0 * MM);
-    assert_eq!(r.target.cut_pose.as_ref().expect("pose").method, "grape-branch");
+    assert_eq!(r.target.cut_pose.as_ref().expect("pose").method, PoseMethod::GrapeBranch);
     assert_eq!(r.target.extra["orientation"], "assumed-vertical");
     assert_eq!(r.target.cut_pose.as_ref().expect("pose").direction, [0.0, -1.0, 0.0]);
     assert!(r.target.reason.as_deref().expect("reason").contains("grape-branch"));
@@ -105,7 +113,7 @@ fn cluster_alone_falls_back_to_grape_only() {
     let top = point(f64::from(c0 + c2 - 1) / 2.0, f64::from(c1), layout::CLUSTER_Z_M);
     let want = Point3::new(top.x, top.y - 0.015, f64::from(layout::CLUSTER_Z_M) + 0.045);
     assert_near(&r.cut_point.expect("point"), &want, 3.0 * MM);
-    assert_eq!(r.target.cut_pose.as_ref().expect("pose").method, "grape-only");
+    assert_eq!(r.target.cut_pose.as_ref().expect("pose").method, PoseMethod::GrapeOnly);
     assert_eq!(r.target.extra["orientation"], "assumed-vertical");
     check_target_is_clean(&r);
 }
@@ -115,14 +123,12 @@ fn many_targets_share_one_run_in_chunks() {
     let (frame, det) = standard_scene(SceneKind::StemAndBranch);
     let engine = ColourSegmenter::new();
     let dets = vec![det; 5];
-    let results = grape_cut_points(&frame, &dets, &planted_spec("seg", 2), &engine, &GrapeParams::default())
-        .expect("pipeline");
+    let results = cut_points(&frame, &dets, &planted_spec("seg", 2), &engine).expect("pipeline");
     assert_eq!(results.len(), 5);
     assert_eq!(engine.runs(), 3, "batches of 2, 2, 1");
-    let (_, t) =
-        grape_cut_points_timed(&frame, &dets, &planted_spec("seg", 2), &engine, &GrapeParams::default())
-            .expect("pipeline");
-    let stages = t.to_stages("seg");
+    let mut stages = Timings::default();
+    grape_cut_points(&frame, &dets, &planted_spec("seg", 2), &engine, &GrapeParams::default(), &mut stages)
+        .expect("pipeline");
     assert!(stages.total_of("infer:seg") > 0.0 && stages.total_of("postprocess") > 0.0);
     assert!(results.iter().all(|r| r.method == Some(GrapeMethod::Segmented)));
     let first = results[0].cut_point.expect("point");
@@ -135,20 +141,14 @@ fn degenerate_boxes_are_reported_not_run() {
     let engine = ColourSegmenter::new();
     let empty = Detection { bbox: BBox { x1: 10.0, y1: 10.0, x2: 10.0, y2: 50.0 }, ..det };
     let outside = Detection { bbox: BBox { x1: 900.0, y1: 10.0, x2: 950.0, y2: 50.0 }, ..det };
-    let results = grape_cut_points(
-        &frame,
-        &[empty, det, outside],
-        &planted_spec("seg", 8),
-        &engine,
-        &GrapeParams::default(),
-    )
-    .expect("pipeline");
+    let results =
+        cut_points(&frame, &[empty, det, outside], &planted_spec("seg", 8), &engine).expect("pipeline");
     assert_eq!(engine.runs(), 1);
     assert!(results[0].cut_point.is_none() && results[0].target.reason.is_some());
     assert_eq!(results[1].method, Some(GrapeMethod::Segmented));
     assert!(results[2].cut_point.is_none());
     // No detections: no run at all.
-    let none = grape_cut_points(&frame, &[], &planted_spec("seg", 8), &engine, &GrapeParams::default());
+    let none = cut_points(&frame, &[], &planted_spec("seg", 8), &engine);
     assert_eq!(none.expect("pipeline").len(), 0);
     assert_eq!(engine.runs(), 1);
 }
@@ -157,15 +157,9 @@ fn degenerate_boxes_are_reported_not_run() {
 fn colour_only_frames_give_the_2d_cut_point() {
     let (mut frame, det) = standard_scene(SceneKind::StemAndBranch);
     frame.depth = None;
-    let r = grape_cut_points(
-        &frame,
-        &[det],
-        &planted_spec("seg", 8),
-        &ColourSegmenter::new(),
-        &GrapeParams::default(),
-    )
-    .expect("pipeline")
-    .remove(0);
+    let r = cut_points(&frame, &[det], &planted_spec("seg", 8), &ColourSegmenter::new())
+        .expect("pipeline")
+        .remove(0);
     assert!(r.cut_point.is_none() && r.target.cut_pose.is_none());
     assert!(r.target.reason.as_deref().expect("reason").contains("no depth"));
     let [u0, v0, u1, v1] = layout::STEM_PX;
@@ -181,15 +175,9 @@ fn all_invalid_depth_is_a_reason_not_nan() {
     let (mut frame, det) = standard_scene(SceneKind::StemAndBranch);
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     frame.depth = crate::depth::DepthImage::from_metres(w, h, vec![0.0; w * h]);
-    let r = grape_cut_points(
-        &frame,
-        &[det],
-        &planted_spec("seg", 8),
-        &ColourSegmenter::new(),
-        &GrapeParams::default(),
-    )
-    .expect("pipeline")
-    .remove(0);
+    let r = cut_points(&frame, &[det], &planted_spec("seg", 8), &ColourSegmenter::new())
+        .expect("pipeline")
+        .remove(0);
     assert!(r.cut_point.is_none() && r.target.cut_pose.is_none());
     let reason = r.target.reason.expect("reason");
     assert!(reason.contains("no valid depth"), "{reason}");
@@ -203,17 +191,14 @@ fn frame_and_model_errors_are_clear() {
     let engine = ColourSegmenter::new();
     let mut spec = planted_spec("seg", 8);
     spec.class_names = vec!["background".into(), "leaf".into(), "stem".into(), "branch".into()];
-    let err = grape_cut_points(&frame, &[det], &spec, &engine, &GrapeParams::default())
-        .expect_err("no grape class");
+    let err = cut_points(&frame, &[det], &spec, &engine).expect_err("no grape class");
     assert!(matches!(err, GrapeError::MissingClass { .. }), "{err}");
     let mut spec = planted_spec("seg", 8);
     spec.class_names.push("extra".into());
-    let err =
-        grape_cut_points(&frame, &[det], &spec, &engine, &GrapeParams::default()).expect_err("channels");
+    let err = cut_points(&frame, &[det], &spec, &engine).expect_err("channels");
     assert!(matches!(err, GrapeError::BadOutput { .. }), "{err}");
     frame.depth = crate::depth::DepthImage::from_metres(2, 2, vec![0.5; 4]);
-    let err = grape_cut_points(&frame, &[det], &planted_spec("seg", 8), &engine, &GrapeParams::default())
-        .expect_err("size");
+    let err = cut_points(&frame, &[det], &planted_spec("seg", 8), &engine).expect_err("size");
     assert!(matches!(err, GrapeError::DepthSizeMismatch { .. }), "{err}");
     let bad = GrapeParams { depth_bin_m: 0.0, ..Default::default() };
     assert!(matches!(bad.validate(), Err(GrapeError::InvalidParams(_))));
@@ -232,14 +217,12 @@ fn params_round_trip_through_serde_with_defaults() {
 #[test]
 fn selector_and_low_pass_take_pipeline_results() {
     let mut selector = MultiFrameSelector::default();
-    let mut lpf = LowPass::default();
-    for (i, kind) in
-        [SceneKind::ClusterOnly, SceneKind::BranchOnly, SceneKind::StemAndBranch].into_iter().enumerate()
-    {
+    let mut lpf = crate::temporal::LowPass::<3>::default();
+    for kind in [SceneKind::ClusterOnly, SceneKind::BranchOnly, SceneKind::StemAndBranch] {
         let r = run(kind);
         selector.push_result(&r);
         let sel = selector.select().expect("selection");
-        let out = lpf.update(sel.point, Some(i as f64 * 0.033)).expect("filtered");
+        let out = lpf.update(sel.point.into(), 0.033);
         assert!(out.iter().all(|v| v.is_finite()));
     }
     assert_eq!(selector.select().expect("selection").method, GrapeMethod::Segmented);
@@ -260,15 +243,9 @@ fn roi_padded_above_the_image_still_segments() {
         class_id: 0,
         index: 0,
     };
-    let r = grape_cut_points(
-        &s.frame(),
-        &[det],
-        &planted_spec("seg", 8),
-        &ColourSegmenter::new(),
-        &GrapeParams::default(),
-    )
-    .expect("pipeline")
-    .remove(0);
+    let r = cut_points(&s.frame(), &[det], &planted_spec("seg", 8), &ColourSegmenter::new())
+        .expect("pipeline")
+        .remove(0);
     assert!(r.target.extra["roi_px"][1].as_i64().expect("y0") < 0, "{:?}", r.target.extra["roi_px"]);
     assert_eq!(r.method, Some(GrapeMethod::Segmented), "{:?}", r.target);
     assert_on_axis(&r.cut_point.expect("point"), &point(319.5, 84.5, 0.52), 12.0);
@@ -291,15 +268,9 @@ fn a_slanted_stem_is_rejected_by_the_45_degree_rule() {
         class_id: 0,
         index: 0,
     };
-    let r = grape_cut_points(
-        &s.frame(),
-        &[det],
-        &planted_spec("seg", 8),
-        &ColourSegmenter::new(),
-        &GrapeParams::default(),
-    )
-    .expect("pipeline")
-    .remove(0);
+    let r = cut_points(&s.frame(), &[det], &planted_spec("seg", 8), &ColourSegmenter::new())
+        .expect("pipeline")
+        .remove(0);
     assert_eq!(r.target.extra["stem_regions"], 1);
     assert_eq!(r.target.extra["stem_regions_kept"], 0);
     assert_eq!(r.target.extra["stem_regions_dropped"]["too_slanted"], 1);
@@ -325,14 +296,8 @@ mod vineyard_scenes {
     fn run_scene(kind: VineSceneKind, seed: u64) -> Vec<(GrapeResult, VineCluster)> {
         let scene = VineScene::render(kind, seed);
         let (dets, idx) = scene.detections();
-        let results = grape_cut_points(
-            &scene.frame,
-            &dets,
-            &vine_spec(),
-            &ColourSegmenter::new(),
-            &GrapeParams::default(),
-        )
-        .expect("pipeline");
+        let results =
+            cut_points(&scene.frame, &dets, &vine_spec(), &ColourSegmenter::new()).expect("pipeline");
         results.into_iter().zip(idx).map(|(r, i)| (r, scene.clusters[i].clone())).collect()
     }
 

@@ -297,7 +297,7 @@ mod tests {
         assert!((Point3::from(fruit.center) - centre).norm() < 0.002, "{fruit:?}");
         assert!((fruit.radius_m - 0.04).abs() < 0.002, "{fruit:?}");
         let g = t.grasp_pose.as_ref().expect("grasp");
-        assert_eq!(g.method, "sphere-hough");
+        assert_eq!(g.method, crate::pose::PoseMethod::SphereHough);
         let ray = centre.coords.normalize();
         assert!(Vector3::from(g.direction).angle(&ray).to_degrees() < 2.0, "{g:?}");
     }

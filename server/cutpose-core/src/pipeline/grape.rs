@@ -8,7 +8,7 @@ use crate::boxes::NmsParams;
 use crate::engine::Engine;
 use crate::formats::ModelSpec;
 use crate::frame::Frame;
-use crate::grape::{GrapeError, GrapeParams, grape_cut_points_timed};
+use crate::grape::{GrapeError, GrapeParams, grape_cut_points};
 use crate::target::Target;
 
 /// The models of one P2 run.
@@ -49,8 +49,7 @@ pub fn run_grape(
     let run = DetectorRun::new(models.detector, nms);
     let objects = detect_batch(&[&frame.rgb], &run, engine, timings)?.pop().unwrap_or_default();
     let detections: Vec<_> = objects.iter().map(|o| o.detection).collect();
-    let (results, t) = grape_cut_points_timed(frame, &detections, models.segmenter, engine, params)?;
-    timings.merge(&t.to_stages(&models.segmenter.name));
+    let results = grape_cut_points(frame, &detections, models.segmenter, engine, params, timings)?;
     Ok(results
         .into_iter()
         .map(|r| {

@@ -466,7 +466,7 @@ mod tests {
         let cam = camera();
         let pa = cam.deproject(a[0], a[1], z(a[1]));
         let pc = cam.deproject(c[0], c[1], z(c[1]));
-        let want = CutPose::from_pedicel(&pa, &pc, "x").expect("pose");
+        let want = CutPose::from_pedicel(&pa, &pc, crate::pose::PoseMethod::KeypointsFit).expect("pose");
         let got = target.cut_pose.as_ref().expect("a cut pose");
         for i in 0..3 {
             assert!((got.position[i] - want.position[i]).abs() < 1e-4, "position {i}");

@@ -215,7 +215,7 @@ fn cut_pose(p: &CutPose) -> pb::CutPose {
         direction: p.direction.to_vec(),
         yaw_deg: p.yaw_deg,
         pitch_deg: p.pitch_deg,
-        method: p.method.clone(),
+        method: p.method.to_string(),
         pedicel_length_m: p.pedicel_length_m,
         direction_std_deg: p.direction_std_deg,
         position_std_m: p.position_std_m,

@@ -21,11 +21,10 @@
 //! starts new tracks. `cut_pose.position` stays this frame's raw measurement; the filtered
 //! cut point is in `track.position` (camera frame) and `track.position_base`.
 
-use cutpose_core::grape::{GrapeMethod, GrapeSupport};
 use cutpose_core::pose::rigid_from_rows;
 use cutpose_core::target::Target;
 use cutpose_core::track::{Observation, Tracker};
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Status, Streaming};
@@ -97,26 +96,16 @@ impl StreamTracker {
             self.tracker.clear();
         }
         self.tracked_in = Some(tracked_in);
-        let observations: Vec<Observation> = targets
-            .iter()
-            .map(|t| Observation {
-                class_id: t.class_id,
-                bbox: t.bbox,
-                point: t.tracked_point(tracked_in == TrackedIn::Base),
-                grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
-                grape_support: GrapeSupport::of_target(t),
-            })
-            .collect();
+        let in_base = tracked_in == TrackedIn::Base;
+        let observations: Vec<Observation> =
+            targets.iter().map(|t| Observation::from_target(t, in_base)).collect();
         let estimates = self.tracker.update(timestamp_s, &observations);
         for (target, e) in out.iter_mut().zip(estimates) {
-            let (position, position_base) = match (e.point, base_from_camera) {
-                (None, _) => (Vec::new(), Vec::new()),
-                (Some(p), None) => (p.to_vec(), Vec::new()),
-                (Some(p), Some(base)) => {
-                    let in_camera = base.inverse_transform_point(&Point3::from(p));
-                    (vec![in_camera.x, in_camera.y, in_camera.z], p.to_vec())
-                }
-            };
+            let (position, position_base) = e.filtered_point(base_from_camera.as_ref());
+            let (position, position_base) = (
+                position.map(|p| p.to_vec()).unwrap_or_default(),
+                position_base.map(|p| p.to_vec()).unwrap_or_default(),
+            );
             target.track_id = Some(e.track_id);
             target.track = Some(pb::Track {
                 track_id: e.track_id,

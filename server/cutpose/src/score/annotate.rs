@@ -284,6 +284,7 @@ pub fn write_missing(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use cutpose_core::pose::PoseMethod;
     use cutpose_core::target::Keypoint;
     use nalgebra::Rotation3;
 
@@ -322,21 +323,24 @@ mod tests {
     fn axes_project_from_the_cut_point() {
         // Identity frame at 0.5 m on the optical axis: X goes right, Y down, Z away (its tip
         // projects back onto the centre, a little closer to it).
-        let pose = CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), "test");
+        let pose =
+            CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), PoseMethod::KeypointsFit);
         let [o, x, y, z] = axes_px(&pose, &camera(), 0.03).unwrap();
         assert!((o.0 - 320.0).abs() < 1e-9 && (o.1 - 240.0).abs() < 1e-9);
         assert!((x.0 - (320.0 + 600.0 * 0.03 / 0.5)).abs() < 1e-9 && (x.1 - 240.0).abs() < 1e-9);
         assert!((y.1 - (240.0 + 600.0 * 0.03 / 0.5)).abs() < 1e-9 && (y.0 - 320.0).abs() < 1e-9);
         assert!((z.0 - 320.0).abs() < 1e-9 && (z.1 - 240.0).abs() < 1e-9);
         // Behind the camera: nothing to draw.
-        let behind = CutPose::new(&Point3::new(0.0, 0.0, -0.5), &Rotation3::identity(), "test");
+        let behind =
+            CutPose::new(&Point3::new(0.0, 0.0, -0.5), &Rotation3::identity(), PoseMethod::KeypointsFit);
         assert!(axes_px(&behind, &camera(), 0.03).is_none());
     }
 
     #[test]
     fn draws_boxes_keypoints_and_axes() {
         let rgb = RgbImage::from_pixel(640, 480, Rgb([0, 0, 0]));
-        let pose = CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), "test");
+        let pose =
+            CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), PoseMethod::KeypointsFit);
         let out = annotate(&rgb, Some(&camera()), &[target(Some(pose))], &[]);
         // Box edge in the class colour.
         assert_eq!(out.get_pixel(160, 299).0, CLASS_COLOURS[0]);
@@ -362,7 +366,8 @@ mod tests {
             points: 100,
             center_base: None,
         });
-        let mut g = CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), "sphere-hough");
+        let mut g =
+            CutPose::new(&Point3::new(0.0, 0.0, 0.5), &Rotation3::identity(), PoseMethod::SphereHough);
         g.direction = [0.6, 0.0, 0.8];
         t.grasp_pose = Some(g);
         let o = Obstacle {

@@ -60,7 +60,7 @@ pub fn write_csv(records: &[FrameRecord], path: &Path) -> anyhow::Result<()> {
                 num(pose.map(|p| p.position[2])),
                 num(pose.map(|p| p.yaw_deg)),
                 num(pose.map(|p| p.pitch_deg)),
-                pose.map(|p| p.method.clone()).unwrap_or_default(),
+                pose.map(|p| p.method.to_string()).unwrap_or_default(),
                 num(extra("fruit_radius_px")),
                 num(extra("fruit_radius_mm")),
                 t.reason.clone().unwrap_or_default(),
@@ -181,7 +181,6 @@ pub fn write_coco_predictions(
 /// row per target with its track, filtered cut point and time: the frames' stamps when every
 /// frame has one (recordings), else `1/fps` s apart.
 pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::Result<()> {
-    use cutpose_core::grape::{GrapeMethod, GrapeSupport};
     use cutpose_core::track::{Observation, Tracker, TrackerConfig};
 
     let dt = if fps.is_finite() && fps > 0.0 { 1.0 / fps } else { 1.0 / 30.0 };
@@ -209,17 +208,8 @@ pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::R
     ])?;
     let num = |v: Option<f64>| v.map(|x| format!("{x:.6}")).unwrap_or_default();
     for (k, r) in records.iter().enumerate().filter(|(_, r)| r.error.is_none()) {
-        let observations: Vec<Observation> = r
-            .targets
-            .iter()
-            .map(|t| Observation {
-                class_id: t.class_id,
-                bbox: t.bbox,
-                point: t.tracked_point(false),
-                grape_method: t.cut_pose.as_ref().and_then(|p| GrapeMethod::from_name(&p.method)),
-                grape_support: GrapeSupport::of_target(t),
-            })
-            .collect();
+        let observations: Vec<Observation> =
+            r.targets.iter().map(|t| Observation::from_target(t, false)).collect();
         let t_s = time_of(k, r);
         let estimates = tracker.update(Some(t_s), &observations);
         for (i, (t, e)) in r.targets.iter().zip(&estimates).enumerate() {
@@ -230,7 +220,11 @@ pub fn write_tracks(records: &[FrameRecord], fps: f64, path: &Path) -> anyhow::R
                 i.to_string(),
                 e.track_id.to_string(),
                 e.consecutive_frames.to_string(),
-                t.cut_pose.as_ref().or(t.grasp_pose.as_ref()).map(|p| p.method.clone()).unwrap_or_default(),
+                t.cut_pose
+                    .as_ref()
+                    .or(t.grasp_pose.as_ref())
+                    .map(|p| p.method.to_string())
+                    .unwrap_or_default(),
                 num(raw.map(|p| p[0])),
                 num(raw.map(|p| p[1])),
                 num(raw.map(|p| p[2])),
