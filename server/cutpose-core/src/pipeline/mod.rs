@@ -6,6 +6,7 @@
 pub mod apple;
 pub mod cloud;
 mod detect;
+pub mod given;
 pub mod grape;
 pub mod models;
 pub mod tomato;

@@ -30,11 +30,11 @@ type ObjectKeypoints = Vec<ImageKeypoint>;
 /// One keypoint in image pixels: position, score, and the model's spread when it has one
 /// (SimCC).
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct ImageKeypoint {
-    u: f64,
-    v: f64,
-    score: f64,
-    sigma_px: Option<[f64; 2]>,
+pub(super) struct ImageKeypoint {
+    pub(super) u: f64,
+    pub(super) v: f64,
+    pub(super) score: f64,
+    pub(super) sigma_px: Option<[f64; 2]>,
 }
 
 /// The models of one P1 run.
@@ -71,6 +71,20 @@ impl TomatoParams {
         Self {
             nms: models.detector.nms,
             keypoint_threshold: kp_threshold,
+            crop_padding: 1.25,
+            depth_fusion: DepthFusion::default(),
+            fusion: FusionParams::default(),
+            base_from_camera: None,
+        }
+    }
+
+    /// Defaults for targets the client brings ([`super::given`]): no model, so only the
+    /// keypoint threshold is set (the manifest's default keypoint threshold, 0.3, where the
+    /// caller has no other).
+    pub fn given(keypoint_threshold: f32) -> Self {
+        Self {
+            nms: NmsParams::default(),
+            keypoint_threshold,
             crop_padding: 1.25,
             depth_fusion: DepthFusion::default(),
             fusion: FusionParams::default(),
@@ -169,7 +183,9 @@ pub fn run_tomato_batch(
         let targets = timings.time("fusion", || {
             objs.iter()
                 .zip(kps)
-                .map(|(o, k)| build_target(frame, det_spec, o, k, &kp_names, &roles, params))
+                .map(|(o, k)| {
+                    build_target(frame, det_spec.class_name(o.detection.class_id), o, k, &kp_names, &roles, params)
+                })
                 .collect()
         });
         out.push(targets);
@@ -274,10 +290,11 @@ fn sigma_of(sigmas: [Option<[f64; 2]>; 4]) -> Option<[[f64; 2]; 4]> {
     (sigmas[1].is_some() && sigmas[2].is_some()).then(|| sigmas.map(|s| s.unwrap_or([f64::NAN; 2])))
 }
 
-/// One target: keypoints, their 3D positions and the cut pose, or the reason there is none.
-fn build_target(
+/// One target of class `class`: keypoints, their 3D positions and the cut pose, or the
+/// reason there is none.
+pub(super) fn build_target(
     frame: &Frame,
-    det_spec: &ModelSpec,
+    class: String,
     object: &Object,
     kps: &[ImageKeypoint],
     names: &[String],
@@ -298,7 +315,7 @@ fn build_target(
                 refined_uv: None,
             })
             .collect(),
-        ..Target::detected(det_spec.class_name(d.class_id), d)
+        ..Target::detected(class, d)
     };
     if target.keypoints.iter().any(|k| !k.uv.iter().all(|c| c.is_finite())) {
         target.keypoints.iter_mut().for_each(|k| k.uv = k.uv.map(|c| if c.is_finite() { c } else { 0.0 }));
