@@ -11,10 +11,9 @@
 
 mod common;
 
-use std::path::PathBuf;
 use std::process::Command;
 
-use common::{Server, post_frame, root};
+use common::{Server, classifier_only_repo, post_frame, root};
 use cutpose::grpc::pb::cutpose as v1;
 use cutpose_core::cloud::eval::{BunchTruth, CloudTruth};
 use cutpose_core::cloud::synthetic::{SceneParams, TrussScene, render_trusses};
@@ -84,24 +83,6 @@ fn train_svm_from_images_and_masks_finds_unseen_peduncles() {
         let cut = b.cut.as_ref().expect("a cut");
         assert!(t.distance_to_axis_m(&cut.position) < 0.005);
     }
-}
-
-/// A model repository holding only the demo colour classifier: no neural network.
-fn classifier_only_repo(tag: &str) -> PathBuf {
-    let dir = temp_dir(&format!("repo-{tag}"));
-    std::fs::create_dir_all(dir.join("classifier")).expect("mkdir");
-    std::fs::copy(
-        root().join("models/classifier/tomato-color-svm.json"),
-        dir.join("classifier/tomato-color-svm.json"),
-    )
-    .expect("copy the demo classifier");
-    std::fs::write(
-        dir.join("manifest.toml"),
-        "[[models]]\nname = \"svm\"\nrole = \"color_classifier\"\nformat = \"linear-svm\"\n\
-         file = \"classifier/tomato-color-svm.json\"\n\n[pipelines.tomato-cloud]\ncolor_classifier = \"svm\"\n",
-    )
-    .expect("manifest");
-    dir
 }
 
 fn demo_cloud() -> Vec<u8> {

@@ -17,6 +17,7 @@ use cutpose_core::formats::{ModelSpec, TensorInfo};
 use cutpose_core::fusion::DepthFusion;
 use cutpose_core::grape::GrapeParams;
 use cutpose_core::pipeline::apple::{AppleRunParams, run_apple};
+use cutpose_core::pipeline::given::{GivenTarget, run_tomato_given};
 use cutpose_core::pipeline::grape::run_grape;
 use cutpose_core::pipeline::tomato::{TomatoParams, run_tomato};
 use cutpose_core::pipeline::{
@@ -110,6 +111,9 @@ pub struct RequestOptions {
     /// Tomato-cloud: vertical axis, end effector, voxel sizes, λ, γ, … (each defaults as
     /// `docs/cloud.md` says; unknown keys are refused).
     pub cloud: Option<CloudParams>,
+    /// Tomato: the client's own boxes and keypoints (`[{bbox, class, score, keypoints:
+    /// [[u, v, score] ×4], sigma_px}]`, at most 256): no model runs, only the geometry.
+    pub targets: Option<Vec<GivenTarget>>,
 }
 
 impl RequestOptions {
@@ -329,7 +333,15 @@ pub fn process_frame(
     let implied = if request.cloud.is_some() { PipelineKind::TomatoCloud } else { PipelineKind::default() };
     let Checked { kind, base, apple, models } =
         timings.time("options", || check_options(catalog, opts, implied))?;
-    let cloud = crate::cloud::CloudRun::new(catalog, &models, &request)?;
+    let cloud = match &models {
+        Some(models) => crate::cloud::CloudRun::new(catalog, models, &request)?,
+        None if request.cloud.is_some() || opts.cloud.is_some() => {
+            return Err(ServiceError::Invalid(
+                "a `cloud` part and options.cloud are for tomato-cloud, options.targets for tomato".into(),
+            ));
+        }
+        None => None,
+    };
     if let (Some(run), Some(bytes)) = (&cloud, request.cloud.as_deref()) {
         return run.cloud_part(bytes, base.as_ref(), start);
     }
@@ -357,7 +369,15 @@ pub fn process_frame(
 
     let mut obstacles = None;
     let targets = match models {
-        PipelineModels::Tomato(tm) => {
+        None => {
+            let mut params = TomatoParams::given(
+                opts.keypoint_threshold.unwrap_or(cutpose_engine::DEFAULT_KEYPOINT_THRESHOLD),
+            );
+            params.base_from_camera = base;
+            params.depth_fusion = opts.depth_fusion.unwrap_or_default();
+            run_tomato_given(&frame, opts.targets.as_deref().unwrap_or_default(), &params, &mut timings)?
+        }
+        Some(PipelineModels::Tomato(tm)) => {
             let mut params = TomatoParams::for_models(&tm);
             params.nms = opts.nms_for(tm.detector);
             if let Some(t) = opts.keypoint_threshold {
@@ -367,21 +387,21 @@ pub fn process_frame(
             params.depth_fusion = opts.depth_fusion.unwrap_or_default();
             run_tomato(&frame, &tm, &params, engine, &mut timings)?
         }
-        PipelineModels::Grape(gm) => {
+        Some(PipelineModels::Grape(gm)) => {
             let nms = opts.nms_for(gm.detector);
             run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
         }
-        PipelineModels::Apple(am) => {
+        Some(PipelineModels::Apple(am)) => {
             let params = AppleRunParams { nms: opts.nms_for(am.detector), apple, base_from_camera: base };
             let out = run_apple(&frame, &am, &params, engine, &mut timings)?;
             obstacles = Some(out.obstacles);
             out.targets
         }
-        PipelineModels::TomatoCloud(_) => match &cloud {
+        Some(PipelineModels::TomatoCloud(_)) => match &cloud {
             Some(run) => run.frame_targets(&frame, base.as_ref(), &mut timings)?,
             None => return Err(ServiceError::Internal("tomato-cloud without its run".into())),
         },
-        PipelineModels::Phenotype(_) => {
+        Some(PipelineModels::Phenotype(_)) => {
             return Err(ServiceError::Invalid(
                 "the phenotype pipeline scores whole rows, not frames: run `cutpose phenotype ROWDIR`".into(),
             ));
@@ -397,7 +417,7 @@ pub fn process_frame(
         targets,
         obstacles,
         timings_ms: timings.stages.iter().cloned().collect(),
-        models: models.roles(),
+        models: models.as_ref().map(PipelineModels::roles).unwrap_or_default(),
         pipeline: kind,
         image_size: [frame.width(), frame.height()],
         stages: timings.stages,
@@ -409,7 +429,8 @@ struct Checked<'c> {
     kind: PipelineKind,
     base: Option<nalgebra::Isometry3<f64>>,
     apple: AppleParams,
-    models: PipelineModels<'c>,
+    /// `None` when the client brings its own targets: no model runs.
+    models: Option<PipelineModels<'c>>,
 }
 
 /// Checks the request's options and resolves the models its pipeline runs.
@@ -435,8 +456,39 @@ fn check_options<'c>(
         .map_err(|e| ServiceError::Invalid(e.to_string()))?;
     let kind = opts.pipeline.unwrap_or(implied);
     let apple = apple_params(kind, opts.radius_range_m)?;
-    let models = catalog.resolve(kind, &opts.models())?;
+    let models = match &opts.targets {
+        Some(_) => {
+            check_given_options(kind, opts)?;
+            None
+        }
+        None => Some(catalog.resolve(kind, &opts.models())?),
+    };
     Ok(Checked { kind, base, apple, models })
+}
+
+/// `options.targets` is for the tomato pipeline, and replaces its models: the options that
+/// choose or tune models would be ignored, so they are refused beside it. The targets
+/// themselves are checked against the decoded frame ([`run_tomato_given`]).
+fn check_given_options(kind: PipelineKind, opts: &RequestOptions) -> Result<(), ServiceError> {
+    if kind != PipelineKind::Tomato {
+        return Err(ServiceError::Invalid(format!(
+            "options.targets applies to the tomato pipeline only, not {kind}"
+        )));
+    }
+    let model_options = [
+        ("detector", opts.detector.is_some()),
+        ("keypoints", opts.keypoints.is_some()),
+        ("segmenter", opts.segmenter.is_some()),
+        ("conf", opts.conf.is_some()),
+        ("iou", opts.iou.is_some()),
+        ("max_det", opts.max_det.is_some()),
+    ];
+    match model_options.iter().find(|(_, set)| *set) {
+        Some((name, _)) => Err(ServiceError::Invalid(format!(
+            "options.{name} chooses or tunes a model, and options.targets runs none: send one or the other"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// The apple constants with the request's radius range, checked; the option is refused for

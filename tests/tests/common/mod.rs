@@ -197,3 +197,22 @@ pub fn fresh_dir(tag: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("temp dir");
     d
 }
+
+/// A model repository holding only the demo colour classifier (the tomato-cloud pipeline's):
+/// no neural network, no tomato models.
+pub fn classifier_only_repo(tag: &str) -> PathBuf {
+    let dir = fresh_dir(&format!("repo-{tag}"));
+    std::fs::create_dir_all(dir.join("classifier")).expect("mkdir");
+    std::fs::copy(
+        root().join("models/classifier/tomato-color-svm.json"),
+        dir.join("classifier/tomato-color-svm.json"),
+    )
+    .expect("copy the demo classifier");
+    std::fs::write(
+        dir.join("manifest.toml"),
+        "[[models]]\nname = \"svm\"\nrole = \"color_classifier\"\nformat = \"linear-svm\"\n\
+         file = \"classifier/tomato-color-svm.json\"\n\n[pipelines.tomato-cloud]\ncolor_classifier = \"svm\"\n",
+    )
+    .expect("manifest");
+    dir
+}

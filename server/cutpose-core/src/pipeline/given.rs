@@ -43,8 +43,11 @@ pub struct GivenTarget {
     pub sigma_px: Option<Vec<[f64; 2]>>,
 }
 
+/// The class of a given target that names none.
+pub const DEFAULT_CLASS: &str = "tomato";
+
 fn default_class() -> String {
-    "tomato".to_string()
+    DEFAULT_CLASS.to_string()
 }
 
 fn default_score() -> f64 {
@@ -174,8 +177,108 @@ pub fn run_tomato_given(
                 let mut target =
                     build_target(frame, t.class.clone(), &t.object(), &t.keypoints(), &names, &[0, 1, 2, 3], params);
                 target.bbox = t.bbox;
+                target.score = t.score;
                 target
             })
             .collect()
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use image::RgbImage;
+
+    use super::*;
+    use crate::camera::CameraIntrinsics;
+    use crate::depth::DepthImage;
+    use crate::fusion::DepthFusion;
+    use crate::pose::CutPose;
+
+    fn camera() -> CameraIntrinsics {
+        CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: 0.001 }
+    }
+
+    /// Depth plane `z = 0.5 + 0.0005·(v − 240)` metres.
+    fn frame() -> Frame {
+        let (w, h) = (640, 480);
+        let depth: Vec<f32> =
+            (0..h).flat_map(|v| (0..w).map(move |_| 0.5 + 0.0005 * (v as f32 - 240.0))).collect();
+        Frame::rgbd(RgbImage::new(w as u32, h as u32), DepthImage::from_metres(w, h, depth).expect("size"), camera())
+    }
+
+    fn target() -> GivenTarget {
+        GivenTarget {
+            bbox: [260.0, 100.0, 380.0, 340.0],
+            class: DEFAULT_CLASS.to_string(),
+            class_id: 0,
+            score: 0.9,
+            keypoints: vec![[330.0, 120.0, 0.9], [320.0, 150.5, 0.9], [316.0, 180.0, 0.9], [318.0, 250.0, 0.9]],
+            sigma_px: None,
+        }
+    }
+
+    #[test]
+    fn given_keypoints_give_the_analytic_pose_and_no_model_runs() {
+        let mut params = TomatoParams::given(0.3);
+        params.depth_fusion = DepthFusion::Sample;
+        let mut timings = Timings::default();
+        let out = run_tomato_given(&frame(), &[target()], &params, &mut timings).expect("runs");
+        let t = &out[0];
+        assert_eq!((t.class.as_str(), t.bbox, t.score), ("tomato", [260.0, 100.0, 380.0, 340.0], 0.9));
+        assert_eq!(t.keypoints.iter().map(|k| k.name.as_str()).collect::<Vec<_>>(), KEYPOINT_ROLES);
+        // On the plane the 5×5 median is the centre pixel's depth.
+        let z = |v: f64| 0.5 + 0.0005 * (v.round() - 240.0);
+        let cam = camera();
+        let pa = cam.deproject(320.0, 150.5, z(150.5));
+        let pc = cam.deproject(316.0, 180.0, z(180.0));
+        let want = CutPose::from_pedicel(&pa, &pc, "x").expect("pose");
+        let got = t.cut_pose.as_ref().expect("a cut pose");
+        for i in 0..3 {
+            assert!((got.position[i] - want.position[i]).abs() < 1e-4, "position {i}: {got:?}");
+            assert!((got.direction[i] - want.direction[i]).abs() < 1e-3, "direction {i}");
+        }
+        let stages: Vec<&str> = timings.stages.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(stages, ["fusion"], "only the geometry runs");
+    }
+
+    #[test]
+    fn malformed_targets_are_refused_with_the_field_named() {
+        let check = |t: GivenTarget| check_given(&[target(), t], 640, 480).map_err(|e| e.to_string());
+        let cases: Vec<(GivenTarget, &str)> = vec![
+            (GivenTarget { keypoints: target().keypoints[..3].to_vec(), ..target() }, "takes 4 keypoints"),
+            (GivenTarget { bbox: [0.0, 0.0, 641.0, 10.0], ..target() }, "outside the 640x480 image"),
+            (GivenTarget { bbox: [-1.0, 0.0, 10.0, 10.0], ..target() }, "outside"),
+            (GivenTarget { bbox: [10.0, 0.0, 10.0, 10.0], ..target() }, "empty or inverted"),
+            (GivenTarget { bbox: [f64::NAN, 0.0, 10.0, 10.0], ..target() }, "not finite"),
+            (GivenTarget { score: 1.5, ..target() }, "score 1.5"),
+            (
+                GivenTarget { keypoints: vec![[f64::INFINITY, 1.0, 0.9]; 4], ..target() },
+                "keypoint 'branch_point' [inf, 1] is not finite",
+            ),
+            (GivenTarget { keypoints: vec![[1.0, 1.0, f64::NAN]; 4], ..target() }, "score NaN"),
+            (GivenTarget { sigma_px: Some(vec![[1.0, 1.0]; 3]), ..target() }, "3 pairs for 4"),
+            (GivenTarget { sigma_px: Some(vec![[1.0, -1.0]; 4]), ..target() }, "sigma_px of 'branch_point'"),
+        ];
+        for (t, want) in cases {
+            let err = check(t).expect_err(want);
+            assert!(err.starts_with("options.targets[1]: ") && err.contains(want), "{err} lacks {want}");
+        }
+        assert!(check(GivenTarget { sigma_px: Some(vec![[2.0, 1.5]; 4]), ..target() }).is_ok());
+        let many = vec![target(); MAX_GIVEN_TARGETS + 1];
+        assert_eq!(check_given(&many, 640, 480), Err(GivenTargetError::TooMany(MAX_GIVEN_TARGETS + 1)));
+        assert!(check_given(&many[1..], 640, 480).is_ok());
+        let err = run_tomato_given(&frame(), &many, &TomatoParams::given(0.3), &mut Timings::default());
+        assert!(matches!(err, Err(PipelineError::BadFrame(m)) if m.contains("at most 256")));
+    }
+
+    #[test]
+    fn sigmas_reach_the_answer_and_the_json_defaults_apply() {
+        let json = r#"{"bbox": [260, 100, 380, 340], "keypoints": [[330, 120, 0.9], [320, 150.5, 0.9],
+            [316, 180, 0.9], [318, 250, 0.9]], "sigma_px": [[1, 1], [2, 1.5], [2, 2], [3, 3]]}"#;
+        let t: GivenTarget = serde_json::from_str(json).expect("parses");
+        assert_eq!((t.class.as_str(), t.class_id, t.score), ("tomato", 0, 1.0));
+        let out = run_tomato_given(&frame(), &[t], &TomatoParams::given(0.3), &mut Timings::default()).expect("runs");
+        assert_eq!(out[0].keypoints[1].sigma_px, Some([2.0, 1.5]));
+        assert!(serde_json::from_str::<GivenTarget>(r#"{"bbox": [0, 0, 1, 1], "keypoints": [], "kp": 1}"#).is_err());
+    }
 }

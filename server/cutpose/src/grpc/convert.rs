@@ -7,6 +7,7 @@ use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::cloud::CloudParams;
 use cutpose_core::fusion::DepthFusion;
 use cutpose_core::pipeline::PipelineKind;
+use cutpose_core::pipeline::given::{self, GivenTarget};
 use cutpose_core::pose::CutPose;
 use cutpose_core::target::{Keypoint, Target};
 use cutpose_core::track::TrackerConfig;
@@ -87,6 +88,37 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
         rgb_raw,
         radius_range_m,
         cloud: o.cloud.map(cloud_options).transpose()?,
+        targets: o.targets.map(|t| t.targets.into_iter().enumerate().map(given_target).collect()).transpose()?,
+    })
+}
+
+/// A `GivenTarget` as the HTTP JSON has it (checked against the frame by the service).
+fn given_target((index, t): (usize, pb::GivenTarget)) -> Result<GivenTarget, ServiceError> {
+    let bad = |what: String| ServiceError::Invalid(format!("options.targets[{index}]: {what}"));
+    let bbox = <[f64; 4]>::try_from(t.bbox.as_slice())
+        .map_err(|_| bad(format!("bbox needs 4 values [x1, y1, x2, y2], got {}", t.bbox.len())))?;
+    let with_sigma = t.keypoints.iter().filter(|k| !k.sigma_px.is_empty()).count();
+    let sigma_px = match with_sigma {
+        0 => None,
+        n if n == t.keypoints.len() => Some(
+            t.keypoints
+                .iter()
+                .map(|k| {
+                    <[f64; 2]>::try_from(k.sigma_px.as_slice()).map_err(|_| {
+                        bad(format!("sigma_px needs 2 values [sigma_u, sigma_v], got {}", k.sigma_px.len()))
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?,
+        ),
+        n => return Err(bad(format!("sigma_px given for {n} of {} keypoints: give all or none", t.keypoints.len()))),
+    };
+    Ok(GivenTarget {
+        bbox,
+        class: t.class.unwrap_or_else(|| given::DEFAULT_CLASS.to_string()),
+        class_id: to_usize(t.class_id),
+        score: t.score.unwrap_or(1.0),
+        keypoints: t.keypoints.iter().map(|k| [k.u, k.v, k.score]).collect(),
+        sigma_px,
     })
 }
 

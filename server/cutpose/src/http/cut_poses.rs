@@ -84,7 +84,7 @@ fn server_timing(resp: &CutPoseResponse) -> Option<HeaderValue> {
         (status = 404, description = "No such model or pipeline", body = super::ErrorBody),
         (status = 413, description = "The body or an image is over its limit", body = super::ErrorBody),
         (status = 415, description = "Not multipart/form-data, an image neither PNG nor JPEG, or a cloud neither PLY nor PCD", body = super::ErrorBody),
-        (status = 422, description = "Well-formed but invalid values (8-bit depth, sizes that differ, fx <= 0, options out of range)", body = super::ErrorBody),
+        (status = 422, description = "Well-formed but invalid values (8-bit depth, sizes that differ, fx <= 0, options out of range, `options.targets` malformed: a keypoint count other than 4, non-finite values, a box outside the image, more than 256 targets)", body = super::ErrorBody),
         (status = 429, description = "Too many requests in flight; retry after `Retry-After` seconds", body = super::ErrorBody,
             headers(("retry-after" = String))),
         (status = 503, description = "Models still loading, shutting down, or the deadline passed", body = super::ErrorBody,

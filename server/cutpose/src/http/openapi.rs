@@ -144,6 +144,7 @@ mod tests {
             "ErrorBody",
             "InferRequest",
             "CloudParams",
+            "GivenTarget",
         ] {
             assert!(schemas.contains_key(s), "no schema {s}");
         }
