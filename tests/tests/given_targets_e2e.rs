@@ -40,23 +40,29 @@ struct Sent {
 }
 
 fn render(seed: u64, noise: &KeypointNoise) -> Sent {
-    let scene = Scene::generate(1000 + seed, seed % 3 == 0);
+    let scene = Scene::generate(1000 + seed, seed.is_multiple_of(3));
     let metres = scene.depth(&DepthNoise::realsense(1.0), 7919 * seed + 2);
-    let units: Vec<u16> =
-        metres.as_slice().iter().map(|&z| (f64::from(z) / DEPTH_SCALE).round().clamp(0.0, 65535.0) as u16).collect();
+    let units: Vec<u16> = metres
+        .as_slice()
+        .iter()
+        .map(|&z| (f64::from(z) / DEPTH_SCALE).round().clamp(0.0, 65535.0) as u16)
+        .collect();
     let depth = DepthImage::from_u16(WIDTH, HEIGHT, &units, DEPTH_SCALE).expect("size");
     let img: ImageBuffer<Luma<u16>, Vec<u16>> =
         ImageBuffer::from_raw(WIDTH as u32, HEIGHT as u32, units).expect("buffer");
     let mut obs = scene.noisy_obs(noise, 104_729 * seed + 1);
     let b = obs.bbox;
     let (w, h) = (WIDTH as f32, HEIGHT as f32);
-    obs.bbox = BBox { x1: b.x1.clamp(0.0, w - 1.0), y1: b.y1.clamp(0.0, h - 1.0), x2: b.x2.min(w), y2: b.y2.min(h) };
+    obs.bbox =
+        BBox { x1: b.x1.clamp(0.0, w - 1.0), y1: b.y1.clamp(0.0, h - 1.0), x2: b.x2.min(w), y2: b.y2.min(h) };
     Sent { scene, depth_png: common::png(DynamicImage::ImageLuma16(img)), depth, obs }
 }
 
 fn camera_json(s: &Scene) -> Vec<u8> {
     let c = &s.camera;
-    json!({"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "depth_scale": DEPTH_SCALE}).to_string().into_bytes()
+    json!({"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "depth_scale": DEPTH_SCALE})
+        .to_string()
+        .into_bytes()
 }
 
 fn keypoints(obs: &PedicelObservation) -> [[f64; 2]; 4] {
@@ -66,7 +72,8 @@ fn keypoints(obs: &PedicelObservation) -> [[f64; 2]; 4] {
 
 fn target_json(obs: &PedicelObservation) -> Value {
     let b = obs.bbox;
-    let kps: Vec<Value> = keypoints(obs).iter().zip(obs.scores).map(|(k, s)| json!([k[0], k[1], s])).collect();
+    let kps: Vec<Value> =
+        keypoints(obs).iter().zip(obs.scores).map(|(k, s)| json!([k[0], k[1], s])).collect();
     json!({"bbox": [b.x1, b.y1, b.x2, b.y2], "class": "tomato", "score": 0.8, "keypoints": kps,
            "sigma_px": obs.sigma_px.map(|s| s.to_vec())})
 }
@@ -96,7 +103,8 @@ fn check_scene(server: &Server, rgb: &[u8], sent: &Sent) -> Option<(f64, f64)> {
     assert_eq!(body["models"], json!({}), "no model plays a role");
     assert!(body["timings_ms"].as_object().is_some_and(|t| !t.keys().any(|k| k.starts_with("infer"))));
     let target = &body["targets"][0];
-    let want = fuse_pedicel(&sent.depth, &sent.scene.camera, &sent.obs, DepthFusion::Fit, &FusionParams::default());
+    let want =
+        fuse_pedicel(&sent.depth, &sent.scene.camera, &sent.obs, DepthFusion::Fit, &FusionParams::default());
     let Ok(want) = want else {
         assert!(target["cut_pose"].is_null() && target["reason"].is_string(), "{target}");
         return None;
@@ -105,7 +113,11 @@ fn check_scene(server: &Server, rgb: &[u8], sent: &Sent) -> Option<(f64, f64)> {
     let got = |k: &str| -> [f64; 3] { std::array::from_fn(|i| pose[k][i].as_f64().expect("number")) };
     let (position, direction) = (got("position"), got("direction"));
     for i in 0..3 {
-        assert!((position[i] - want.cut_point[i]).abs() < 1e-9, "position {i}: {position:?} vs {}", want.cut_point);
+        assert!(
+            (position[i] - want.cut_point[i]).abs() < 1e-9,
+            "position {i}: {position:?} vs {}",
+            want.cut_point
+        );
         assert!((direction[i] - want.direction[i]).abs() < 1e-9, "direction {i}");
     }
     assert_eq!(pose["direction_std_deg"].as_f64(), Some(want.direction_std_deg));
@@ -223,12 +235,22 @@ fn malformed_targets_are_422_and_invalid_argument() {
         let request = |targets: Vec<v1::GivenTarget>| v1::FrameRequest {
             rgb: rgb.clone(),
             depth: sent.depth_png.clone(),
-            camera: Some(v1::CameraIntrinsics { fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, depth_scale: Some(DEPTH_SCALE) }),
-            options: Some(v1::FrameOptions { targets: Some(v1::GivenTargets { targets }), ..Default::default() }),
+            camera: Some(v1::CameraIntrinsics {
+                fx: c.fx,
+                fy: c.fy,
+                cx: c.cx,
+                cy: c.cy,
+                depth_scale: Some(DEPTH_SCALE),
+            }),
+            options: Some(v1::FrameOptions {
+                targets: Some(v1::GivenTargets { targets }),
+                ..Default::default()
+            }),
             ..Default::default()
         };
         let resp = client.detect_cut_poses(request(vec![given.clone()])).await.expect("unary").into_inner();
-        let want = fuse_pedicel(&sent.depth, c, &sent.obs, DepthFusion::Fit, &FusionParams::default()).expect("fuses");
+        let want = fuse_pedicel(&sent.depth, c, &sent.obs, DepthFusion::Fit, &FusionParams::default())
+            .expect("fuses");
         let pose = resp.targets[0].cut_pose.as_ref().expect("a pose");
         assert!((0..3).all(|i| (pose.position[i] - want.cut_point[i]).abs() < 1e-12), "{pose:?}");
         assert_eq!(resp.targets[0].keypoints[2].name, "calyx");

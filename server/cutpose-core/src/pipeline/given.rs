@@ -103,7 +103,11 @@ impl GivenTarget {
         }
         if let Some(sigmas) = &self.sigma_px {
             if sigmas.len() != self.keypoints.len() {
-                return Err(format!("sigma_px has {} pairs for {} keypoints", sigmas.len(), self.keypoints.len()));
+                return Err(format!(
+                    "sigma_px has {} pairs for {} keypoints",
+                    sigmas.len(),
+                    self.keypoints.len()
+                ));
             }
             let most = w.max(h);
             for (s, role) in sigmas.iter().zip(KEYPOINT_ROLES) {
@@ -168,14 +172,22 @@ pub fn run_tomato_given(
     params: &TomatoParams,
     timings: &mut Timings,
 ) -> Result<Vec<Target>, PipelineError> {
-    check_given(targets, frame.width(), frame.height()).map_err(|e| PipelineError::BadFrame(e.to_string()))?;
+    check_given(targets, frame.width(), frame.height())
+        .map_err(|e| PipelineError::BadFrame(e.to_string()))?;
     let names: Vec<String> = KEYPOINT_ROLES.iter().map(|r| r.to_string()).collect();
     Ok(timings.time("fusion", || {
         targets
             .iter()
             .map(|t| {
-                let mut target =
-                    build_target(frame, t.class.clone(), &t.object(), &t.keypoints(), &names, &[0, 1, 2, 3], params);
+                let mut target = build_target(
+                    frame,
+                    t.class.clone(),
+                    &t.object(),
+                    &t.keypoints(),
+                    &names,
+                    &[0, 1, 2, 3],
+                    params,
+                );
                 target.bbox = t.bbox;
                 target.score = t.score;
                 target
@@ -203,7 +215,11 @@ mod tests {
         let (w, h) = (640, 480);
         let depth: Vec<f32> =
             (0..h).flat_map(|v| (0..w).map(move |_| 0.5 + 0.0005 * (v as f32 - 240.0))).collect();
-        Frame::rgbd(RgbImage::new(w as u32, h as u32), DepthImage::from_metres(w, h, depth).expect("size"), camera())
+        Frame::rgbd(
+            RgbImage::new(w as u32, h as u32),
+            DepthImage::from_metres(w, h, depth).expect("size"),
+            camera(),
+        )
     }
 
     fn target() -> GivenTarget {
@@ -212,7 +228,12 @@ mod tests {
             class: DEFAULT_CLASS.to_string(),
             class_id: 0,
             score: 0.9,
-            keypoints: vec![[330.0, 120.0, 0.9], [320.0, 150.5, 0.9], [316.0, 180.0, 0.9], [318.0, 250.0, 0.9]],
+            keypoints: vec![
+                [330.0, 120.0, 0.9],
+                [320.0, 150.5, 0.9],
+                [316.0, 180.0, 0.9],
+                [318.0, 250.0, 0.9],
+            ],
             sigma_px: None,
         }
     }
@@ -277,8 +298,12 @@ mod tests {
             [316, 180, 0.9], [318, 250, 0.9]], "sigma_px": [[1, 1], [2, 1.5], [2, 2], [3, 3]]}"#;
         let t: GivenTarget = serde_json::from_str(json).expect("parses");
         assert_eq!((t.class.as_str(), t.class_id, t.score), ("tomato", 0, 1.0));
-        let out = run_tomato_given(&frame(), &[t], &TomatoParams::given(0.3), &mut Timings::default()).expect("runs");
+        let out = run_tomato_given(&frame(), &[t], &TomatoParams::given(0.3), &mut Timings::default())
+            .expect("runs");
         assert_eq!(out[0].keypoints[1].sigma_px, Some([2.0, 1.5]));
-        assert!(serde_json::from_str::<GivenTarget>(r#"{"bbox": [0, 0, 1, 1], "keypoints": [], "kp": 1}"#).is_err());
+        assert!(
+            serde_json::from_str::<GivenTarget>(r#"{"bbox": [0, 0, 1, 1], "keypoints": [], "kp": 1}"#)
+                .is_err()
+        );
     }
 }

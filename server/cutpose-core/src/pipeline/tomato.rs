@@ -184,7 +184,15 @@ pub fn run_tomato_batch(
             objs.iter()
                 .zip(kps)
                 .map(|(o, k)| {
-                    build_target(frame, det_spec.class_name(o.detection.class_id), o, k, &kp_names, &roles, params)
+                    build_target(
+                        frame,
+                        det_spec.class_name(o.detection.class_id),
+                        o,
+                        k,
+                        &kp_names,
+                        &roles,
+                        params,
+                    )
                 })
                 .collect()
         });

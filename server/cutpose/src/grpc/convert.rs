@@ -88,7 +88,10 @@ fn options(o: pb::FrameOptions) -> Result<RequestOptions, ServiceError> {
         rgb_raw,
         radius_range_m,
         cloud: o.cloud.map(cloud_options).transpose()?,
-        targets: o.targets.map(|t| t.targets.into_iter().enumerate().map(given_target).collect()).transpose()?,
+        targets: o
+            .targets
+            .map(|t| t.targets.into_iter().enumerate().map(given_target).collect())
+            .transpose()?,
     })
 }
 
@@ -110,7 +113,12 @@ fn given_target((index, t): (usize, pb::GivenTarget)) -> Result<GivenTarget, Ser
                 })
                 .collect::<Result<Vec<_>, _>>()?,
         ),
-        n => return Err(bad(format!("sigma_px given for {n} of {} keypoints: give all or none", t.keypoints.len()))),
+        n => {
+            return Err(bad(format!(
+                "sigma_px given for {n} of {} keypoints: give all or none",
+                t.keypoints.len()
+            )));
+        }
     };
     Ok(GivenTarget {
         bbox,
