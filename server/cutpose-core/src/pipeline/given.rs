@@ -252,7 +252,7 @@ mod tests {
         let cam = camera();
         let pa = cam.deproject(320.0, 150.5, z(150.5));
         let pc = cam.deproject(316.0, 180.0, z(180.0));
-        let want = CutPose::from_pedicel(&pa, &pc, "x").expect("pose");
+        let want = CutPose::from_pedicel(&pa, &pc, crate::pose::PoseMethod::KeypointsFit).expect("pose");
         let got = t.cut_pose.as_ref().expect("a cut pose");
         for i in 0..3 {
             assert!((got.position[i] - want.position[i]).abs() < 1e-4, "position {i}: {got:?}");
