@@ -79,11 +79,10 @@ impl<'a> CloudRun<'a> {
         Ok(CutPoseResponse {
             targets,
             obstacles: None,
-            timings_ms: timings.stages.iter().cloned().collect(),
+            timings,
             models: self.models.clone(),
             pipeline: PipelineKind::TomatoCloud,
             image_size: [0, 0],
-            stages: timings.stages,
         })
     }
 

@@ -173,17 +173,22 @@ pub struct CutPoseResponse {
     /// with `base_from_camera`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub obstacles: Option<Vec<Obstacle>>,
-    /// Milliseconds per stage.
-    pub timings_ms: BTreeMap<String, f64>,
+    /// Milliseconds per stage, in the order the stages ran (`Server-Timing`, metrics); on
+    /// the wire `timings_ms`, an object by stage name.
+    #[serde(rename = "timings_ms", serialize_with = "by_stage")]
+    #[schema(value_type = BTreeMap<String, f64>)]
+    pub timings: Timings,
     /// Which model played which role.
     pub models: BTreeMap<String, String>,
     /// The pipeline that ran.
     pub pipeline: PipelineKind,
     /// `[width, height]` of the frame.
     pub image_size: [u32; 2],
-    /// Stage timings in order, for `Server-Timing`.
-    #[serde(skip)]
-    pub stages: Vec<(String, f64)>,
+}
+
+/// `timings` as a JSON object keyed by stage, in key order.
+fn by_stage<S: serde::Serializer>(timings: &Timings, serializer: S) -> Result<S::Ok, S::Error> {
+    serializer.collect_map(timings.stages.iter().map(|(k, v)| (k, v)).collect::<BTreeMap<_, _>>())
 }
 
 /// The loaded models: set once, after every model is loaded and warmed up.
@@ -291,7 +296,7 @@ impl Service {
         let catalog = self.catalog()?.clone();
         crate::budget::check_frame(&request, self.config.max_image_pixels)?;
         let response = self.run_blocking(move || process_frame(&*engine, &catalog, request)).await?;
-        self.metrics.observe_stages(&response.stages);
+        self.metrics.observe_stages(&response.timings.stages);
         Ok(response)
     }
 }
@@ -416,11 +421,10 @@ pub fn process_frame(
     Ok(CutPoseResponse {
         targets,
         obstacles,
-        timings_ms: timings.stages.iter().cloned().collect(),
+        timings,
         models: models.as_ref().map(PipelineModels::roles).unwrap_or_default(),
         pipeline: kind,
         image_size: [frame.width(), frame.height()],
-        stages: timings.stages,
     })
 }
 
@@ -502,5 +506,31 @@ fn apple_params(kind: PipelineKind, radius_range_m: Option<[f64; 2]>) -> Result<
             "options.radius_range_m applies to the apple pipeline only, not {kind}"
         ))),
         (_, None) => Ok(AppleParams::default()),
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod response_tests {
+    use super::*;
+
+    #[test]
+    fn timings_go_on_the_wire_once_keyed_by_stage_and_stay_in_run_order() {
+        let mut timings = Timings::default();
+        timings.add("preprocess", 1.5);
+        timings.add("decode", 0.25);
+        let response = CutPoseResponse {
+            targets: Vec::new(),
+            obstacles: None,
+            timings,
+            models: BTreeMap::new(),
+            pipeline: PipelineKind::Tomato,
+            image_size: [4, 2],
+        };
+        assert_eq!(
+            serde_json::to_string(&response).unwrap(),
+            r#"{"targets":[],"timings_ms":{"decode":0.25,"preprocess":1.5},"models":{},"pipeline":"tomato","image_size":[4,2]}"#
+        );
+        assert_eq!(response.timings.stages[0].0, "preprocess");
     }
 }

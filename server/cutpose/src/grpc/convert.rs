@@ -307,7 +307,7 @@ fn obstacle(o: &Obstacle) -> pb::Obstacle {
 pub fn response(r: &CutPoseResponse) -> pb::CutPoseResponse {
     pb::CutPoseResponse {
         targets: r.targets.iter().map(target).collect(),
-        timings_ms: r.timings_ms.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+        timings_ms: r.timings.stages.iter().cloned().collect(),
         models: r.models.iter().map(|(k, v)| (k.clone(), v.clone())).collect(),
         pipeline: r.pipeline.to_string(),
         image_size: r.image_size.to_vec(),

@@ -65,6 +65,7 @@ async fn read_parts(mut multipart: Multipart) -> Result<FrameRequest, ServiceErr
 /// `Server-Timing: decode;dur=1.20, infer.tomato-det;dur=5.31, …`.
 fn server_timing(resp: &CutPoseResponse) -> Option<HeaderValue> {
     let value = resp
+        .timings
         .stages
         .iter()
         .map(|(stage, ms)| format!("{};dur={ms:.3}", stage.replace(':', ".")))
