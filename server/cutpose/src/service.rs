@@ -173,8 +173,8 @@ pub struct CutPoseResponse {
     /// with `base_from_camera`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub obstacles: Option<Vec<Obstacle>>,
-    /// Milliseconds per stage, in the order the stages ran (`Server-Timing`, metrics); on
-    /// the wire `timings_ms`, an object by stage name.
+    /// Milliseconds per stage, by stage name (the `Server-Timing` header lists them in the
+    /// order they ran).
     #[serde(rename = "timings_ms", serialize_with = "by_stage")]
     #[schema(value_type = BTreeMap<String, f64>)]
     pub timings: Timings,
