@@ -210,6 +210,7 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
 
     let c = setup.tukey_c;
     let mut covariance = Matrix3::identity();
+    let mut h_inverse = Matrix3::identity();
     for _ in 0..12 {
         evaluate(bands, &prepared, setup, &w, &mut residuals);
         let mut h = Matrix3::zeros();
@@ -261,6 +262,7 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         }
         let scale = if wsum > free + 3.0 { (chi2 / (wsum - free)).max(1.0) } else { 1.0 };
         covariance = inverse * scale;
+        h_inverse = inverse;
         for v in 0..3 {
             if !used[v] {
                 covariance[(v, v)] = 0.0;
@@ -273,6 +275,10 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         }
     }
     let cost = evaluate(bands, &prepared, setup, &w, &mut residuals);
+    let sandwich = cluster_covariance(bands, &residuals, setup, &w, &h_inverse, &used, &start);
+    if propagate(&w, &sandwich, &setup.rays).0 > propagate(&w, &covariance, &setup.rays).0 {
+        covariance = sandwich;
+    }
     let inlier_mask: Vec<Vec<bool>> =
         residuals.iter().map(|o| o.iter().map(|(_, r, on)| *on && r.abs() < 3.0).collect()).collect();
     let inliers = inlier_mask.iter().map(|m| m.iter().filter(|i| **i).count()).collect();
@@ -285,6 +291,62 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
         1.4826 * *abs_r.select_nth_unstable_by(mid, f64::total_cmp).1
     };
     Some(AnchoredFit { w, covariance, inliers, inlier_mask, cost, robust_residual_scale })
+}
+
+/// The covariance of `w` from the residuals themselves: the cluster-robust ("sandwich")
+/// estimator `H⁻¹ (Σ_k s_k s_kᵀ) H⁻¹`, `s_k` the summed weighted scores of the pixels of one
+/// stretch of a band one stem diameter long (plus each prior's information). Depth errors
+/// along a stem are not independent: a line placed a little off in the image, mixed pixels
+/// and the surface-to-axis model shift whole stretches of pixels together, and a fit that
+/// counts every pixel as independent is too sure of itself. Summing the scores within a
+/// stretch before squaring counts such a shared error once per stretch; when the errors
+/// are independent the estimator agrees with the model-based covariance.
+fn cluster_covariance(
+    bands: &[Band<'_>],
+    residuals: &Residuals,
+    setup: &Setup<'_>,
+    w: &[f64; 3],
+    h_inverse: &Matrix3<f64>,
+    used: &[bool; 3],
+    start: &[f64; 3],
+) -> Matrix3<f64> {
+    let c = setup.tukey_c;
+    let mut meat = Matrix3::zeros();
+    for (band, obs) in bands.iter().zip(residuals) {
+        let [i, j] = band.ends;
+        let (ri, rj) = (setup.rays[i], setup.rays[j]);
+        let length_px = setup.focal_px * (ri.x - rj.x).hypot(ri.y - rj.y);
+        let diameter_px = 2.0 * band.radius_m * setup.focal_px * 0.5 * (w[i] + w[j]);
+        let clusters = (length_px / diameter_px.max(1.0)).floor().clamp(2.0, 64.0) as usize;
+        let mut scores = vec![Vector3::zeros(); clusters];
+        for &(o, r_norm, on_line) in obs {
+            if !on_line || r_norm.abs() >= c {
+                continue;
+            }
+            let u = r_norm / c;
+            let tw = (1.0 - u * u).powi(2);
+            let k = ((o.lambda.clamp(0.0, 1.0) * clusters as f64) as usize).min(clusters - 1);
+            let score = tw * r_norm / o.sigma;
+            scores[k][i] += score * (1.0 - o.lambda);
+            scores[k][j] += score * o.lambda;
+        }
+        for s in &scores {
+            meat += s * s.transpose();
+        }
+    }
+    for p in setup.priors {
+        meat[(p.vertex, p.vertex)] += 1.0 / (p.sigma_w * p.sigma_w);
+    }
+    for v in 0..3 {
+        meat[(v, v)] += if used[v] { 1.0 / start[v].powi(4) } else { 1.0 };
+    }
+    let mut cov = h_inverse * meat * h_inverse;
+    for v in 0..3 {
+        if !used[v] {
+            cov[(v, v)] = 0.0;
+        }
+    }
+    cov
 }
 
 /// Fills `out` with every band pixel's residuals at `w` and returns the bounded robust
@@ -504,5 +566,49 @@ mod tests {
             ransac_iterations: 8,
         };
         assert!(fit_anchored(&bands, &setup, &mut Pcg64::seed_from_u64(1)).is_none());
+    }
+
+    #[test]
+    fn errors_shared_along_the_stem_widen_the_covariance_independent_ones_do_not() {
+        // A 60-pixel stem at 0.5 m, 1 % depth noise. Independent noise: the cluster-robust
+        // covariance matches the model's (which is kept). The same noise shared by
+        // stretches of 15 pixels (4 stretches): four independent errors, not sixty, and the
+        // reported direction variance must grow to match (≈ 15× for these sizes).
+        let mut rng = Pcg64::seed_from_u64(7);
+        let normal = rand_distr::StandardNormal;
+        let draws: Vec<f64> = (0..60).map(|_| rand_distr::Distribution::sample(&normal, &mut rng)).collect();
+        let band_of = |shared: bool| -> Vec<BandPixel> {
+            (0..60)
+                .map(|k| {
+                    let l = k as f64 / 59.0;
+                    let e = if shared { draws[(k / 15) * 15] } else { draws[k] };
+                    let mut p = pixel(l, 0.5 * (1.0 + 0.01 * e));
+                    p.ray = Vector3::new(0.05 * l, 0.0, 1.0);
+                    p
+                })
+                .collect()
+        };
+        let setup = Setup {
+            rays: [Vector3::z(), Vector3::new(0.05, 0.0, 1.0), Vector3::z()],
+            priors: &[],
+            noise: Noise { frac: 0.01, floor_m: 0.0005 },
+            focal_px: 600.0,
+            tukey_c: 4.685,
+            ransac_iterations: 16,
+        };
+        let dir_var = |pixels: &[BandPixel]| {
+            // radius 0.5 mm: a stem 0.6 px wide, one stretch per pixel along it (no clusters
+            // effect) vs 5 mm (6 px: 5 stretches of 12 px).
+            let var = |radius_m: f64| {
+                let bands = [Band { pixels, ends: [CALYX, ABSCISSION], radius_m, occluded_by_fruit: false }];
+                let fit = fit_anchored(&bands, &setup, &mut Pcg64::seed_from_u64(1)).expect("fit");
+                propagate(&fit.w, &fit.covariance, &setup.rays).0
+            };
+            (var(0.0), var(0.0025))
+        };
+        let (indep_thin, indep_thick) = dir_var(&band_of(false));
+        let (shared_thin, shared_thick) = dir_var(&band_of(true));
+        assert!((indep_thick / indep_thin - 1.0).abs() < 0.6, "{indep_thin} vs {indep_thick}");
+        assert!(shared_thick > 4.0 * shared_thin, "{shared_thin} vs {shared_thick}");
     }
 }

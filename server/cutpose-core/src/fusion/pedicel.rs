@@ -140,7 +140,7 @@ pub(crate) fn fit_pedicel(
     let (noise_frac, noise) = measure_noise(sphere_fit.as_ref(), mean_count, params);
     let (gate, sampled_calyx) = depth_gate(&input, sphere_fit.as_ref())?;
     let bands = gather_stem_bands(&input, band_half_width_px, gate, sphere_fit.as_ref());
-    let candidates = fit_hypotheses(&input, &bands, noise, sphere_fit.as_ref(), sampled_calyx)?;
+    let candidates = fit_hypotheses(&input, &bands, noise, sphere_fit.as_ref(), sampled_calyx, spread)?;
     let (probs, best) = choose_hypothesis(&input, &candidates, &mut reasons);
     let chosen = &candidates[best];
     let Uncertainty { cut_point, direction_std_deg, position_std_m } =
@@ -332,9 +332,13 @@ fn fit_hypotheses(
     noise: Noise,
     sphere_fit: Option<&SphereFit>,
     sampled_calyx: Option<KeypointSample>,
+    spread: &KeypointSpread,
 ) -> Result<Vec<Candidate>, FusionError> {
     let hypotheses: Vec<(CalyxHypothesis, Option<Prior>)> = match sphere_fit {
-        Some(fit) => calyx_priors(fit, &input.rays[CALYX], input.params.calyx_model_sigma_m),
+        Some(fit) => {
+            let ray_cov = ray_covariance(input.camera, spread.calyx_cov_px2);
+            calyx_priors(fit, &input.rays[CALYX], &ray_cov, input.params.calyx_model_sigma_m)
+        }
         None => {
             let prior = sampled_calyx.map(|s| Prior {
                 vertex: CALYX,
@@ -514,10 +518,31 @@ fn uncertainty(
     Uncertainty { cut_point, direction_std_deg: dir_var.sqrt().to_degrees(), position_std_m: pos_var.sqrt() }
 }
 
-/// The calyx hypotheses a sphere allows, each with its inverse-depth prior.
+/// Covariance of a pixel ray `((u − cx)/fx, (v − cy)/fy, 1)` from its pixel's covariance
+/// `[σuu, σuv, σvv]`.
+fn ray_covariance(camera: &CameraIntrinsics, [uu, uv, vv]: [f64; 3]) -> nalgebra::Matrix3<f64> {
+    let (fx, fy) = (camera.fx, camera.fy);
+    nalgebra::Matrix3::new(
+        uu / (fx * fx),
+        uv / (fx * fy),
+        0.0,
+        uv / (fx * fy),
+        vv / (fy * fy),
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    )
+}
+
+/// The calyx hypotheses a sphere allows, each with its inverse-depth prior. The prior's
+/// variance is the sphere's (its centre and radius covariance), the fruit model's, and the
+/// calyx keypoint's: a ray `ray_cov` uncertain meets the sphere at an uncertain depth, the
+/// more so the steeper the surface there (near the limb, where pedicels are seen leaving).
 fn calyx_priors(
     fit: &SphereFit,
     ray: &Vector3<f64>,
+    ray_cov: &nalgebra::Matrix3<f64>,
     model_sigma_m: f64,
 ) -> Vec<(CalyxHypothesis, Option<Prior>)> {
     let s = fit.sphere;
@@ -525,8 +550,12 @@ fn calyx_priors(
     let a = ray.norm_squared();
     let b = ray.dot(&c);
     let q = b * b - a * (c.norm_squared() - s.radius_m * s.radius_m);
-    let prior = |t: f64, grad: nalgebra::Vector4<f64>, extra_var: f64| {
-        let var = (grad.transpose() * fit.covariance * grad)[(0, 0)] + model_sigma_m.powi(2) + extra_var;
+    // `grad`: ∂t/∂(centre, radius); `gr`: ∂t/∂ray.
+    let prior = |t: f64, grad: nalgebra::Vector4<f64>, gr: Vector3<f64>, extra_var: f64| {
+        let var = (grad.transpose() * fit.covariance * grad)[(0, 0)]
+            + (gr.transpose() * ray_cov * gr)[(0, 0)]
+            + model_sigma_m.powi(2)
+            + extra_var;
         Prior { vertex: CALYX, w: 1.0 / t, sigma_w: var.max(0.0).sqrt() / (t * t) }
     };
     if q > 0.0 {
@@ -534,13 +563,16 @@ fn calyx_priors(
         // (√q → 0) makes the derivatives blow up: the prior then rightly carries little weight.
         let root = q.sqrt().max(1e-4 * a.sqrt() * s.radius_m);
         let dq = (ray * b - c * a) / root;
+        // ∂q/∂ray = 2b·c − 2(|c|² − r²)·ray.
+        let dq_ray = c * (2.0 * b) - ray * (2.0 * (c.norm_squared() - s.radius_m * s.radius_m));
         [(CalyxHypothesis::Visible, -1.0), (CalyxHypothesis::Hidden, 1.0)]
             .into_iter()
             .map(|(h, sign)| {
                 let t = (b + sign * q.sqrt()) / a;
                 let gc = (ray + dq * sign) / a;
                 let grad = nalgebra::Vector4::new(gc.x, gc.y, gc.z, sign * s.radius_m / root);
-                (h, Some(prior(t, grad, 0.0)))
+                let gr = (c + dq_ray * (sign * 0.5 / root)) / a - ray * (2.0 * t / a);
+                (h, Some(prior(t, grad, gr, 0.0)))
             })
             .collect()
     } else {
@@ -548,7 +580,8 @@ fn calyx_priors(
         let miss_m = (ray * t - c).norm() - s.radius_m;
         let gc = ray / a;
         let grad = nalgebra::Vector4::new(gc.x, gc.y, gc.z, 0.0);
-        vec![(CalyxHypothesis::Rim, Some(prior(t, grad, miss_m.powi(2) + s.radius_m.powi(2) * 0.01)))]
+        let gr = c / a - ray * (2.0 * t / a);
+        vec![(CalyxHypothesis::Rim, Some(prior(t, grad, gr, miss_m.powi(2) + s.radius_m.powi(2) * 0.01)))]
     }
 }
 
@@ -580,4 +613,41 @@ pub(crate) fn reliability(
         ));
     }
     (!reasons.is_empty()).then(|| reasons.join("; "))
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Matrix4;
+
+    use super::*;
+    use crate::fusion::Sphere;
+
+    /// The calyx prior's depth spread from the keypoint's 2D error matches a finite
+    /// difference of the sphere intersection, and grows towards the limb.
+    #[test]
+    fn calyx_prior_carries_the_keypoint_error_through_the_sphere() {
+        let sphere = Sphere { center: Point3::new(0.0, 0.0, 0.45), radius_m: 0.03 };
+        let fit = SphereFit { sphere, inliers: 400, residual_std_m: 0.0, covariance: Matrix4::zeros() };
+        let camera = CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: 0.001 };
+        let ray = |u: f64| Vector3::new((u - 320.0) / 600.0, 0.0, 1.0);
+        // Visible (near) intersection distance along a z = 1 ray: the depth.
+        let near = |r: &Vector3<f64>| {
+            let (a, b) = (r.norm_squared(), r.dot(&sphere.center.coords));
+            let q = b * b - a * (sphere.center.coords.norm_squared() - 0.03 * 0.03);
+            (b - q.sqrt()) / a
+        };
+        let sigma_w = |u: f64, var_px2: f64| {
+            let cov = ray_covariance(&camera, [var_px2, 0.0, 0.0]);
+            calyx_priors(&fit, &ray(u), &cov, 0.0)[0].1.expect("prior").sigma_w
+        };
+        for u in [330.0, 350.0, 355.0] {
+            let t = near(&ray(u));
+            let dt_du = (near(&ray(u + 1e-3)) - near(&ray(u - 1e-3))) / 2e-3;
+            let want = 2.0 * dt_du.abs() / (t * t);
+            let got = sigma_w(u, 4.0);
+            assert!((got - want).abs() < 1e-6 * want.max(1.0), "u {u}: {got} vs {want}");
+        }
+        assert!(sigma_w(355.0, 4.0) > 3.0 * sigma_w(330.0, 4.0), "steeper towards the limb");
+        assert_eq!(sigma_w(330.0, 0.0), 0.0, "exact keypoints add nothing");
+    }
 }

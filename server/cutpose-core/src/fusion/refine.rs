@@ -45,6 +45,9 @@ pub(crate) struct KeypointSpread {
     /// Variance (both axes together) of the cut point's image position, the midpoint of the
     /// calyx and abscission.
     pub pos_var_px2: f64,
+    /// Covariance of the calyx keypoint's image position `[σuu, σuv, σvv]`, square pixels:
+    /// where on the fruit its ray meets the sphere ([`super::pedicel`]'s calyx prior).
+    pub calyx_cov_px2: [f64; 3],
 }
 
 impl KeypointSpread {
@@ -52,7 +55,11 @@ impl KeypointSpread {
     pub fn prior(obs: &PedicelObservation, params: &FusionParams) -> Self {
         let [_, a, c, _] = keypoint_variances(obs, params);
         let n = pedicel_normal(obs);
-        Self { perp_var_px2: across(c, n) + across(a, n), pos_var_px2: (c[0] + c[1] + a[0] + a[1]) / 4.0 }
+        Self {
+            perp_var_px2: across(c, n) + across(a, n),
+            pos_var_px2: (c[0] + c[1] + a[0] + a[1]) / 4.0,
+            calyx_cov_px2: [c[0], 0.0, c[1]],
+        }
     }
 }
 
@@ -262,7 +269,16 @@ fn refine_line(
         calyx_px: x[0],
         abscission_px: [x[1], x[2]],
         branch_px: x[3],
-        spread: KeypointSpread { perp_var_px2, pos_var_px2 },
+        spread: KeypointSpread {
+            perp_var_px2,
+            pos_var_px2,
+            // Across the pedicel the solve's posterior, along it the keypoint's prior.
+            calyx_cov_px2: [
+                n[0] * n[0] * cov[(0, 0)] + along[0] * along[0] * calyx_along,
+                n[0] * n[1] * cov[(0, 0)] + along[0] * along[1] * calyx_along,
+                n[1] * n[1] * cov[(0, 0)] + along[1] * along[1] * calyx_along,
+            ],
+        },
     })
 }
 
