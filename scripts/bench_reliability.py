@@ -8,7 +8,7 @@ library only: sockets, threads, http.client) and prints one JSON line of figures
 
 - overload   4x capacity: 4*M clients post the demo frame in a loop for 10 s against
              --max-in-flight M; counts by status, latency of the 200s, /health/live latency.
-- soak       3,000 requests (4 clients); RSS at start-up, every 500 requests and at the end.
+- soak       3,000 requests (4 clients); RSS at start-up, every 500 requests, at the end and after 12 s idle.
 - slow       32 connections each announce a 31 MiB body, send 1 MiB and stall
              (--max-in-flight 2): answers by status, peak RSS, /health/live meanwhile.
 - bombs      4 PNGs declaring 8192x8192 RGBA16 at once: status and peak RSS.
@@ -233,8 +233,12 @@ def soak(binary: str, total: int = 3000) -> dict:
                 next_mark += 500
             time.sleep(0.05)
         samples.append((sum(statuses.values()), round(s.rss_mb(), 1)))
+        split_end = s.rss_split_mb()
+        # jemalloc returns dirty pages after its decay period (10 s) on a background thread.
+        time.sleep(12)
         return {"requests": total, "clients": 4, "statuses": statuses, "rss_mb_by_requests": samples,
-                "rss_split_start_mb": split_start, "rss_split_end_mb": s.rss_split_mb(),
+                "rss_mb_after_12s_idle": round(s.rss_mb(), 1),
+                "rss_split_start_mb": split_start, "rss_split_end_mb": split_end,
                 "ok_p50_ms": pct(ok_ms, 0.5)}
     finally:
         s.stop()

@@ -270,3 +270,38 @@ fn work_past_its_deadline_keeps_its_place_and_images_over_the_pixel_budget_are_r
     let (status, json) = post_frame(&server, &[("rgb", &frame)]);
     assert_eq!(status, 503, "admitted again once the work ended: {json}");
 }
+
+/// `cutpose_memory_bytes{kind="KIND"}` from `/metrics`.
+fn memory_bytes(server: &Server, kind: &str) -> f64 {
+    let metrics =
+        reqwest::blocking::get(format!("{}/metrics", server.http)).expect("metrics").text().expect("text");
+    let key = format!("cutpose_memory_bytes{{kind=\"{kind}\"}} ");
+    metrics.lines().find_map(|l| l.strip_prefix(&key)).and_then(|v| v.trim().parse().ok()).unwrap_or(-1.0)
+}
+
+#[test]
+fn live_memory_returns_to_its_warm_level_after_requests() {
+    let server = Server::start(&root().join("models"), &[]);
+    let dir = root().join("examples/frame");
+    let read = |f: &str| std::fs::read(dir.join(f)).expect("demo frame");
+    let (rgb, depth, camera) = (read("rgb.png"), read("depth.png"), read("camera.json"));
+    let parts: [(&str, &[u8]); 3] = [("rgb", &rgb), ("depth", &depth), ("camera", &camera)];
+    let post = || {
+        let (status, json) = post_frame(&server, &parts);
+        assert_eq!(status, 200, "{json}");
+    };
+    // A few requests warm every lazily built structure (thread-local scratch, pools).
+    for _ in 0..4 {
+        post();
+    }
+    let warm = memory_bytes(&server, "allocated");
+    assert!(warm > 1e6, "the allocator's statistics are exported: {warm}");
+    assert!(memory_bytes(&server, "resident") >= warm);
+    for _ in 0..24 {
+        post();
+    }
+    // Everything a request allocates (decoded frames, tensors, ONNX Runtime's buffers: its
+    // arena is off by default) is freed when it ends: no growth per request.
+    let after = memory_bytes(&server, "allocated");
+    assert!(after - warm < 2e6, "live memory grew from {warm} to {after} bytes over 24 requests");
+}

@@ -77,8 +77,10 @@ pub struct EngineOptions {
     /// The execution provider asked for; the one in use is reported per model.
     pub provider: Provider,
     /// ONNX Runtime's CPU memory arena and memory patterns. On (ONNX Runtime's default), each
-    /// session keeps the peak of every batch shape it has run; off, tensors are allocated
-    /// per run and freed after it (see docs/reliability.md for the cost of each).
+    /// session keeps the peak of every batch shape it has run, and with the adaptive plan's
+    /// several sessions per model that is most of a server's memory; off (our default),
+    /// tensors are allocated per run and freed after it, which with the `cutpose` binary's
+    /// jemalloc was also faster (see docs/reliability.md, "Memory").
     pub cpu_arena: bool,
 }
 
@@ -93,7 +95,7 @@ impl Default for EngineOptions {
             max_batch: 8,
             max_delay: Duration::ZERO,
             provider: Provider::Cpu,
-            cpu_arena: true,
+            cpu_arena: false,
         }
     }
 }

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 use cutpose_core::pipeline::PipelineKind;
-use cutpose_engine::Provider;
+use cutpose_engine::{EngineOptions, Provider};
 
 /// cutpose — 6D cut poses for fruit-harvesting robots, from RGB-D frames and ONNX models.
 #[derive(Debug, Parser)]
@@ -68,8 +68,9 @@ pub struct EngineArgs {
     #[arg(long, env = "CUTPOSE_QUEUE_CAPACITY", default_value_t = 64)]
     pub queue_capacity: usize,
     /// ONNX Runtime's CPU memory arena and memory patterns (`true`|`false`): on, each session
-    /// keeps the peak memory of every batch shape it has run.
-    #[arg(long, env = "CUTPOSE_ORT_ARENA", default_value_t = true, action = clap::ArgAction::Set)]
+    /// keeps the peak memory of every batch shape it has run; off (the default), tensors come
+    /// from the process allocator (jemalloc) per run, which measured both faster and smaller.
+    #[arg(long, env = "CUTPOSE_ORT_ARENA", default_value_t = EngineOptions::default().cpu_arena, action = clap::ArgAction::Set)]
     pub ort_arena: bool,
 }
 

@@ -7,6 +7,15 @@ use cutpose::cli::{Cli, Command, ModelsCommand};
 use cutpose::{models_cmd, serve};
 use cutpose_engine::EngineOptions;
 
+/// jemalloc for the whole process: the binary's own allocations and, because the override
+/// feature exports `malloc`/`free` from the executable, ONNX Runtime's too. glibc's malloc
+/// kept what per-request threads freed in its arenas (the dynamic mmap threshold turns
+/// large buffers into heap that is never returned), so `serve` grew from ~210 to ~290 MB in
+/// its first requests and stayed there; jemalloc returns dirty pages to the system after a
+/// decay period on background threads. Measured in docs/reliability.md ("Memory").
+#[global_allocator]
+static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let filter = tracing_subscriber::EnvFilter::try_new(&cli.log)

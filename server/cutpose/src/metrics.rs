@@ -42,6 +42,47 @@ pub struct Metrics {
     pub engine_runs: IntGaugeVec,
     /// Batch rows the engine ran per model; `rows / runs` is the mean batch size.
     pub engine_rows: IntGaugeVec,
+    /// The allocator's view of memory, refreshed at every scrape (see [`MemoryKind`]).
+    pub memory: IntGaugeVec,
+}
+
+/// What `cutpose_memory_bytes{kind}` reports, from jemalloc's statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MemoryKind {
+    /// Bytes in live allocations (what the process holds on purpose).
+    Allocated,
+    /// Bytes in physically resident pages the allocator maps (live + not yet purged).
+    Resident,
+    /// Bytes the allocator keeps mapped for reuse but has returned to the system.
+    Retained,
+}
+
+impl MemoryKind {
+    /// Every kind, in exposition order.
+    pub const ALL: [MemoryKind; 3] = [MemoryKind::Allocated, MemoryKind::Resident, MemoryKind::Retained];
+
+    /// The `kind` label.
+    pub fn label(self) -> &'static str {
+        match self {
+            MemoryKind::Allocated => "allocated",
+            MemoryKind::Resident => "resident",
+            MemoryKind::Retained => "retained",
+        }
+    }
+
+    /// The current figure; `None` where the statistics cannot be read (jemalloc not linked
+    /// in as the allocator cannot happen in the binary, but a failed `mallctl` is not fatal).
+    pub fn read(self) -> Option<u64> {
+        use tikv_jemalloc_ctl::{epoch, stats};
+        // Statistics are cached until the epoch advances.
+        epoch::advance().ok()?;
+        let bytes = match self {
+            MemoryKind::Allocated => stats::allocated::read(),
+            MemoryKind::Resident => stats::resident::read(),
+            MemoryKind::Retained => stats::retained::read(),
+        };
+        bytes.ok().map(|b| b as u64)
+    }
 }
 
 impl Metrics {
@@ -76,7 +117,15 @@ impl Metrics {
         registry.register(Box::new(in_flight.clone()))?;
         registry.register(Box::new(queue_depth.clone()))?;
         registry.register(Box::new(engine_runs.clone()))?;
+        let memory = IntGaugeVec::new(
+            Opts::new("cutpose_memory_bytes", "Allocator memory by kind (allocated, resident, retained)"),
+            &["kind"],
+        )?;
         registry.register(Box::new(engine_rows.clone()))?;
+        registry.register(Box::new(memory.clone()))?;
+        for kind in MemoryKind::ALL {
+            memory.with_label_values(&[kind.label()]);
+        }
         for route in routes {
             for status in STATUSES {
                 requests.with_label_values(&[*route, status]);
@@ -85,7 +134,16 @@ impl Metrics {
         for stage in ["options", "decode", "preprocess", "postprocess", "fusion", "other", "total"] {
             stage_seconds.with_label_values(&[stage]);
         }
-        Ok(Self { registry, requests, stage_seconds, in_flight, queue_depth, engine_runs, engine_rows })
+        Ok(Self {
+            registry,
+            requests,
+            stage_seconds,
+            in_flight,
+            queue_depth,
+            engine_runs,
+            engine_rows,
+            memory,
+        })
     }
 
     /// Pre-registers gRPC methods with the gRPC status codes they answer.
@@ -126,6 +184,11 @@ impl Metrics {
 
     /// The Prometheus text exposition.
     pub fn render(&self) -> String {
+        for kind in MemoryKind::ALL {
+            if let Some(bytes) = kind.read() {
+                self.memory.with_label_values(&[kind.label()]).set(i64::try_from(bytes).unwrap_or(i64::MAX));
+            }
+        }
         let mut buf = Vec::new();
         // Encoding into a Vec cannot fail on I/O; a failure would be an invalid metric name.
         if TextEncoder::new().encode(&self.registry.gather(), &mut buf).is_err() {
