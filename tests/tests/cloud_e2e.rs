@@ -64,7 +64,7 @@ fn train_svm_from_images_and_masks_finds_unseen_peduncles() {
     let dir = temp_dir("images");
     let params = SceneParams { width: 480, height: 360, ..SceneParams::default() };
     let scene = render_trusses(&params, 500);
-    scene.frame.rgb.save(dir.join("frame.png")).expect("png");
+    scene.frame.rgb().save(dir.join("frame.png")).expect("png");
     let (w, h) = (params.width, params.height);
     let mask = image::GrayImage::from_fn(w, h, |x, y| {
         image::Luma([u8::from(scene.tomato_mask[(y * w + x) as usize]) * 255])
@@ -127,17 +127,17 @@ fn truth_of(scene: &TrussScene) -> Vec<BunchTruth> {
 fn rendered_frame(seed: u64) -> (Vec<u8>, Vec<u8>, Vec<u8>, Vec<BunchTruth>) {
     let scene =
         render_trusses(&SceneParams { width: 480, height: 360, wall: false, ..SceneParams::default() }, seed);
-    let depth = scene.frame.depth.as_ref().expect("depth");
+    let depth = scene.frame.depth().expect("depth");
     let mm: Vec<u16> =
         depth.as_slice().iter().map(|&z| (z * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
     let depth_png = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(480, 360, mm).expect("depth image");
-    let c = scene.frame.camera.expect("camera");
+    let c = scene.frame.camera().expect("camera");
     let camera = format!(
         r#"{{"fx": {}, "fy": {}, "cx": {}, "cy": {}, "depth_scale": 0.001}}"#,
         c.fx, c.fy, c.cx, c.cy
     );
     (
-        common::png(image::DynamicImage::ImageRgb8(scene.frame.rgb.clone())),
+        common::png(image::DynamicImage::ImageRgb8(scene.frame.rgb().clone())),
         common::png(image::DynamicImage::ImageLuma16(depth_png)),
         camera.into_bytes(),
         truth_of(&scene),

@@ -66,10 +66,9 @@ fn recording_frame(raw: &RawFrame, index: u64, t0_ns: i128) -> v1::StreamFrame {
     let frame_id = index;
     let (rgb, depth, camera, options) = match raw.decode() {
         Ok(f) => {
-            let (w, h) = (f.rgb.width(), f.rgb.height());
+            let (w, h) = (f.width(), f.height());
             let depth: Vec<u8> = f
-                .depth
-                .as_ref()
+                .depth()
                 .map(|d| d.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect())
                 .unwrap_or_default();
             let options = v1::FrameOptions {
@@ -79,21 +78,21 @@ fn recording_frame(raw: &RawFrame, index: u64, t0_ns: i128) -> v1::StreamFrame {
                     height: h,
                     step: 0,
                 }),
-                depth_raw: f.depth.as_ref().map(|_| v1::RawDepth {
+                depth_raw: f.depth().map(|_| v1::RawDepth {
                     dtype: v1::DepthDtype::F32 as i32,
                     width: w,
                     height: h,
                 }),
                 ..Default::default()
             };
-            let camera = f.camera.map(|c| v1::CameraIntrinsics {
+            let camera = f.camera().map(|c| v1::CameraIntrinsics {
                 fx: c.fx,
                 fy: c.fy,
                 cx: c.cx,
                 cy: c.cy,
                 depth_scale: Some(c.depth_scale),
             });
-            (f.rgb.into_raw(), depth, camera, Some(options))
+            (f.into_rgb().into_raw(), depth, camera, Some(options))
         }
         Err(e) => {
             eprintln!("{}: {e}", raw.planned.key);

@@ -10,7 +10,7 @@
 
 use cutpose_core::grape::synthetic::{ColourSegmenter, planted_spec};
 use cutpose_core::grape::vineyard::{VineScene, VineSceneKind};
-use cutpose_core::grape::{GrapeMethod, GrapeParams, grape_cut_points};
+use cutpose_core::grape::{GrapeConfig, GrapeMethod, grape_cut_points};
 use cutpose_core::pipeline::Timings;
 
 #[derive(Default)]
@@ -68,7 +68,7 @@ fn main() {
     spec.input_h = 512;
     spec.input_w = 512;
     let engine = ColourSegmenter::new();
-    let params = GrapeParams::default();
+    let params = GrapeConfig::default();
     println!(
         "{seeds} scenes per kind (seeds 1000..{}), visible-stem distances over all methods",
         1000 + seeds

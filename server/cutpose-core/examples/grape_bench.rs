@@ -8,7 +8,7 @@
 use std::time::Instant;
 
 use cutpose_core::grape::synthetic::{ColourSegmenter, SceneKind, planted_spec, standard_scene};
-use cutpose_core::grape::{GrapeParams, grape_cut_points};
+use cutpose_core::grape::{GrapeConfig, grape_cut_points};
 use cutpose_core::pipeline::Timings;
 
 fn percentile_ms(sorted_s: &[f64], q: f64) -> f64 {
@@ -20,7 +20,7 @@ fn main() {
     let iterations: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(200);
     let engine = ColourSegmenter::new();
     let spec = planted_spec("grape-stem-semantic", 8);
-    let params = GrapeParams::default();
+    let params = GrapeConfig::default();
     println!("grape P2 post-processing per 640x480 frame, {iterations} iterations, fake segmenter excluded");
     println!(
         "{:<13} {:>7} {:>13} {:>9} {:>9} {:>9} {:>9} {:>9} {:>11}",

@@ -75,7 +75,7 @@ fn score_run(spec: &RowSpec, run: &RowRun) -> Scored {
     let kept: Vec<_> = run.images.iter().filter(|i| i.camera < KEPT).collect();
     let frames: Vec<Frame> = kept
         .iter()
-        .map(|i| Frame::rgbd(i.rgb.clone(), i.depth(spec.width, spec.height), run.camera))
+        .map(|i| Frame::rgbd(i.rgb.clone(), i.depth(spec.width, spec.height), run.camera).expect("frame"))
         .collect();
     let refs: Vec<&Frame> = frames.iter().collect();
     let mut timings = Timings::default();

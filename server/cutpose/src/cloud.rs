@@ -95,14 +95,7 @@ impl<'a> CloudRun<'a> {
         timings: &mut Timings,
     ) -> Result<Vec<Target>, ServiceError> {
         let points = timings.time("deproject", || frame_points(frame, &self.params))?;
-        Ok(run_cloud(
-            &points,
-            self.classifier,
-            &self.params,
-            frame.camera.as_ref(),
-            base_from_camera,
-            timings,
-        )?)
+        Ok(run_cloud(&points, self.classifier, &self.params, frame.camera(), base_from_camera, timings)?)
     }
 }
 

@@ -307,27 +307,17 @@ pub fn check_camera(camera: CameraIntrinsics) -> Result<CameraIntrinsics, Servic
     Ok(camera)
 }
 
-/// Checks that depth is aligned to colour (same size) and builds the frame.
+/// The frame of the decoded parts: depth needs the `camera` part (400), and
+/// [`Frame::new`]'s checks (depth aligned to colour, valid intrinsics) answer 422.
 pub fn frame(
     rgb: RgbImage,
     depth: Option<DepthImage>,
     camera: Option<CameraIntrinsics>,
 ) -> Result<Frame, ServiceError> {
-    if let Some(d) = &depth
-        && (d.width() != rgb.width() as usize || d.height() != rgb.height() as usize)
-    {
-        return Err(ServiceError::Invalid(format!(
-            "depth is {}x{} but rgb is {}x{}: depth must be aligned to the colour image",
-            d.width(),
-            d.height(),
-            rgb.width(),
-            rgb.height()
-        )));
-    }
     if depth.is_some() && camera.is_none() {
         return Err(ServiceError::Malformed("part 'camera' is required with 'depth'".to_string()));
     }
-    Ok(Frame { rgb, depth, camera, timestamp_s: None })
+    Frame::new(rgb, depth, camera).map_err(|e| ServiceError::Invalid(e.to_string()))
 }
 
 #[cfg(test)]

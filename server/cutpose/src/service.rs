@@ -14,8 +14,9 @@ use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::cloud::{CloudParams, ColorClassifier};
 use cutpose_core::engine::Engine;
 use cutpose_core::formats::{ModelSpec, TensorInfo};
+use cutpose_core::frame::Frame;
 use cutpose_core::fusion::DepthFusion;
-use cutpose_core::grape::GrapeParams;
+use cutpose_core::grape::GrapeConfig;
 use cutpose_core::pipeline::apple::{AppleRunParams, run_apple};
 use cutpose_core::pipeline::given::{GivenTarget, run_tomato_given};
 use cutpose_core::pipeline::grape::run_grape;
@@ -320,85 +321,122 @@ impl Catalog {
     }
 }
 
-/// Decodes the frame and runs the chosen pipeline (blocking).
+/// Decodes the frame and runs the chosen pipeline (blocking): the options are checked and
+/// the models resolved, a cloud part goes to the cloud pipeline, else the frame is decoded
+/// and its pipeline run; the stages are timed into the answer.
 pub fn process_frame(
     engine: &dyn Engine,
     catalog: &Catalog,
     request: FrameRequest,
 ) -> Result<CutPoseResponse, ServiceError> {
     let start = Instant::now();
-    let opts = &request.options;
     let mut timings = Timings::default();
     // A bare cloud can only be for the cloud pipeline.
     let implied = if request.cloud.is_some() { PipelineKind::TomatoCloud } else { PipelineKind::default() };
-    let Checked { kind, base, apple, models } =
-        timings.time("options", || check_options(catalog, opts, implied))?;
-    let cloud = match &models {
-        Some(models) => crate::cloud::CloudRun::new(catalog, models, &request)?,
-        None if request.cloud.is_some() || opts.cloud.is_some() => {
-            return Err(ServiceError::Invalid(
-                "a `cloud` part and options.cloud are for tomato-cloud, options.targets for tomato".into(),
-            ));
-        }
-        None => None,
-    };
+    let checked = timings.time("options", || check_options(catalog, &request.options, implied))?;
+    let cloud = cloud_run(catalog, &checked, &request)?;
     if let (Some(run), Some(bytes)) = (&cloud, request.cloud.as_deref()) {
-        return run.cloud_part(bytes, base.as_ref(), start);
+        return run.cloud_part(bytes, checked.base.as_ref(), start);
     }
-    let frame = timings.time("decode", || -> Result<_, ServiceError> {
-        let camera = match (request.intrinsics, request.camera.as_deref()) {
-            (Some(c), _) => Some(input::check_camera(c)?),
-            (None, Some(json)) => Some(input::parse_camera(json)?),
-            (None, None) => None,
-        };
-        // Colour and depth decode side by side: two PNGs, two cores.
-        let scale = camera.map_or(0.001, |c| c.depth_scale);
-        let (rgb, depth) = std::thread::scope(|scope| {
-            let depth = request
-                .depth
-                .as_deref()
-                .map(|bytes| scope.spawn(move || input::decode_depth(bytes, opts.depth_raw, scale)));
-            let rgb = input::decode_rgb_as(&request.rgb, opts.rgb_raw);
-            let depth = depth.map(|h| {
-                h.join().unwrap_or_else(|_| Err(ServiceError::Internal("depth decoder panicked".into())))
-            });
-            (rgb, depth)
-        });
-        input::frame(rgb?, depth.transpose()?, camera)
-    })?;
+    let frame = timings.time("decode", || decode_frame(&request))?;
+    let (targets, obstacles) =
+        run_pipeline(engine, &checked, cloud.as_ref(), &frame, &request.options, &mut timings)?;
+    close_timings(&mut timings, start);
+    Ok(CutPoseResponse {
+        targets,
+        obstacles,
+        timings_ms: timings.stages.iter().cloned().collect(),
+        models: checked.models.as_ref().map(PipelineModels::roles).unwrap_or_default(),
+        pipeline: checked.kind,
+        image_size: [frame.width(), frame.height()],
+        stages: timings.stages,
+    })
+}
 
-    let mut obstacles = None;
-    let targets = match models {
+/// The tomato-cloud run of a request (`None` for the other pipelines); a request that brings
+/// its own targets may carry no cloud part or cloud options.
+fn cloud_run<'c>(
+    catalog: &'c Catalog,
+    checked: &Checked<'_>,
+    request: &FrameRequest,
+) -> Result<Option<crate::cloud::CloudRun<'c>>, ServiceError> {
+    match &checked.models {
+        Some(models) => crate::cloud::CloudRun::new(catalog, models, request),
+        None if request.cloud.is_some() || request.options.cloud.is_some() => Err(ServiceError::Invalid(
+            "a `cloud` part and options.cloud are for tomato-cloud, options.targets for tomato".into(),
+        )),
+        None => Ok(None),
+    }
+}
+
+/// The request's frame: the intrinsics (gRPC's or the camera JSON, checked), colour and
+/// depth decoded side by side (two PNGs, two cores), then [`input::frame`].
+fn decode_frame(request: &FrameRequest) -> Result<Frame, ServiceError> {
+    let opts = &request.options;
+    let camera = match (request.intrinsics, request.camera.as_deref()) {
+        (Some(c), _) => Some(input::check_camera(c)?),
+        (None, Some(json)) => Some(input::parse_camera(json)?),
+        (None, None) => None,
+    };
+    let scale = camera.map_or(0.001, |c| c.depth_scale);
+    let (rgb, depth) = std::thread::scope(|scope| {
+        let depth = request
+            .depth
+            .as_deref()
+            .map(|bytes| scope.spawn(move || input::decode_depth(bytes, opts.depth_raw, scale)));
+        let rgb = input::decode_rgb_as(&request.rgb, opts.rgb_raw);
+        let depth = depth.map(|h| {
+            h.join().unwrap_or_else(|_| Err(ServiceError::Internal("depth decoder panicked".into())))
+        });
+        (rgb, depth)
+    });
+    input::frame(rgb?, depth.transpose()?, camera)
+}
+
+/// Runs the checked request's pipeline on the frame: its targets and (apple) obstacles.
+fn run_pipeline(
+    engine: &dyn Engine,
+    checked: &Checked<'_>,
+    cloud: Option<&crate::cloud::CloudRun<'_>>,
+    frame: &Frame,
+    opts: &RequestOptions,
+    timings: &mut Timings,
+) -> Result<(Vec<Target>, Option<Vec<Obstacle>>), ServiceError> {
+    let base = checked.base;
+    let targets = match &checked.models {
         None => {
             let mut params = TomatoParams::given(
                 opts.keypoint_threshold.unwrap_or(cutpose_engine::DEFAULT_KEYPOINT_THRESHOLD),
             );
             params.base_from_camera = base;
             params.depth_fusion = opts.depth_fusion.unwrap_or_default();
-            run_tomato_given(&frame, opts.targets.as_deref().unwrap_or_default(), &params, &mut timings)?
+            run_tomato_given(frame, opts.targets.as_deref().unwrap_or_default(), &params, timings)?
         }
         Some(PipelineModels::Tomato(tm)) => {
-            let mut params = TomatoParams::for_models(&tm);
+            let mut params = TomatoParams::for_models(tm);
             params.nms = opts.nms_for(tm.detector);
             if let Some(t) = opts.keypoint_threshold {
                 params.keypoint_threshold = t;
             }
             params.base_from_camera = base;
             params.depth_fusion = opts.depth_fusion.unwrap_or_default();
-            run_tomato(&frame, &tm, &params, engine, &mut timings)?
+            run_tomato(frame, tm, &params, engine, timings)?
         }
         Some(PipelineModels::Grape(gm)) => {
             let nms = opts.nms_for(gm.detector);
-            run_grape(&frame, &gm, nms, &GrapeParams::default(), base.as_ref(), engine, &mut timings)?
+            run_grape(frame, gm, nms, &GrapeConfig::default(), base.as_ref(), engine, timings)?
         }
         Some(PipelineModels::Apple(am)) => {
-            let params = AppleRunParams { nms: opts.nms_for(am.detector), apple, base_from_camera: base };
-            let out = run_apple(&frame, &am, &params, engine, &mut timings)?;
-            obstacles = Some(out.obstacles);
-            out.targets
+            let params = AppleRunParams {
+                nms: opts.nms_for(am.detector),
+                apple: checked.apple.clone(),
+                base_from_camera: base,
+            };
+            let out = run_apple(frame, am, &params, engine, timings)?;
+            return Ok((out.targets, Some(out.obstacles)));
         }
-        Some(PipelineModels::TomatoCloud(_)) => match &cloud {
-            Some(run) => run.frame_targets(&frame, base.as_ref(), &mut timings)?,
+        Some(PipelineModels::TomatoCloud(_)) => match cloud {
+            Some(run) => run.frame_targets(frame, base.as_ref(), timings)?,
             None => return Err(ServiceError::Internal("tomato-cloud without its run".into())),
         },
         Some(PipelineModels::Phenotype(_)) => {
@@ -407,21 +445,16 @@ pub fn process_frame(
             ));
         }
     };
+    Ok((targets, None))
+}
+
+/// Closes the stage timings: what ran between the timed stages (moving results,
+/// bookkeeping) gets a name too, `other`, so that the stages add up to `total`.
+fn close_timings(timings: &mut Timings, start: Instant) {
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
-    // What ran between the timed stages (moving results, bookkeeping) gets a name too, so
-    // that the stages add up to the total.
     let timed: f64 = timings.stages.iter().map(|(_, ms)| ms).sum();
     timings.add("other", (total_ms - timed).max(0.0));
     timings.add("total", total_ms);
-    Ok(CutPoseResponse {
-        targets,
-        obstacles,
-        timings_ms: timings.stages.iter().cloned().collect(),
-        models: models.as_ref().map(PipelineModels::roles).unwrap_or_default(),
-        pipeline: kind,
-        image_size: [frame.width(), frame.height()],
-        stages: timings.stages,
-    })
 }
 
 /// A request's options, checked, and the models its pipeline runs.

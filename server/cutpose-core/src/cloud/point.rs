@@ -44,15 +44,11 @@ impl Default for DepthRange {
 }
 
 /// Every pixel of `frame` with a depth in `range`, deprojected (`x = (u − cx)·z/fx`) with
-/// its colour; `None` when the frame has no depth or no camera, or their sizes differ.
+/// its colour; `None` when the frame has no depth or no camera (a frame's depth is aligned
+/// to its colour: [`Frame::new`]).
 pub fn points_from_frame(frame: &Frame, range: DepthRange) -> Option<Vec<PointXyzRgb>> {
-    let depth = frame.depth.as_ref()?;
-    let camera = frame.camera?;
-    let (w, h) = (frame.rgb.width() as usize, frame.rgb.height() as usize);
-    if depth.width() != w || depth.height() != h {
-        return None;
-    }
-    Some(deproject(depth.as_slice(), frame.rgb.as_raw(), w, &camera, range))
+    let (depth, camera) = frame.geometry()?;
+    Some(deproject(depth.as_slice(), frame.rgb().as_raw(), frame.width() as usize, camera, range))
 }
 
 /// Row-major depth (metres, 0 invalid) and packed RGB of width `w` → points.
@@ -89,7 +85,7 @@ mod tests {
         let mut rgb = RgbImage::new(3, 2);
         rgb.put_pixel(2, 1, image::Rgb([200, 10, 20]));
         let depth = DepthImage::from_metres(3, 2, vec![0.0, 0.5, 0.0, 0.0, 0.0, 0.5]).expect("depth");
-        let frame = Frame::rgbd(rgb, depth, camera);
+        let frame = Frame::rgbd(rgb, depth, camera).expect("frame");
         let points = points_from_frame(&frame, DepthRange::default()).expect("points");
         assert_eq!(points.len(), 2);
         assert_eq!(points[1].rgb, [200, 10, 20]);

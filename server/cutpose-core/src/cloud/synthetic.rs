@@ -411,14 +411,15 @@ pub fn render_trusses(params: &SceneParams, seed: u64) -> TrussScene {
         t.peduncle_visible = (seen / (along_image * across).max(1.0)).min(1.0);
     }
     let depth = DepthImage::from_metres(w as usize, h as usize, depth).expect("depth holds w × h values");
-    TrussScene { frame: Frame::rgbd(rgb, depth, camera), tomato_mask, trusses }
+    let frame = Frame::rgbd(rgb, depth, camera).expect("a consistent scene");
+    TrussScene { frame, tomato_mask, trusses }
 }
 
 /// Labelled colour samples of a scene (every `stride`-th pixel) for training the SVM.
 pub fn colour_samples(scene: &TrussScene, stride: usize) -> Vec<super::ColorSample> {
     scene
         .frame
-        .rgb
+        .rgb()
         .pixels()
         .zip(&scene.tomato_mask)
         .step_by(stride.max(1))

@@ -72,7 +72,7 @@ fn direction_follows_the_peduncle_and_pose_is_complete() {
     let true_dir = (truth.peduncle_top - truth.peduncle_bottom).normalize();
     let angle = cut.direction.dot(&true_dir).clamp(-1.0, 1.0).acos().to_degrees();
     assert!(cut.direction_fitted && angle < 15.0, "direction {angle}° off");
-    let target = bunches[0].to_target(Some(&scene.frame.camera.expect("camera")), None);
+    let target = bunches[0].to_target(scene.frame.camera(), None);
     let pose = target.cut_pose.expect("pose");
     assert_eq!(pose.method, METHOD);
     assert!(pose.is_finite());

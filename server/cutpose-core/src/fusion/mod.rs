@@ -51,7 +51,7 @@ use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::boxes::BBox;
-use crate::camera::{CameraError, CameraIntrinsics};
+use crate::camera::CameraIntrinsics;
 use crate::depth::{DepthImage, DepthSampling};
 use crate::pose::PoseMethod;
 
@@ -369,15 +369,14 @@ pub enum FusionError {
     /// The geometry admits no pedicel.
     #[error("degenerate pedicel geometry: {0}")]
     Degenerate(&'static str),
-    /// The camera intrinsics are unusable.
-    #[error("invalid camera: {0}")]
-    Camera(#[from] CameraError),
 }
 
 /// Lifts one target's keypoints to a 3D pedicel with the chosen fusion.
 ///
 /// `Fit` falls back to `Sample` (saying so in `unreliable` and
 /// [`FusionDiagnostics::fallback`]) when the depth around the target cannot support a fit.
+/// `camera` is taken as valid: a [`crate::frame::Frame`]'s intrinsics were checked when it
+/// was built.
 pub fn fuse_pedicel(
     depth: &DepthImage,
     camera: &CameraIntrinsics,
@@ -385,7 +384,6 @@ pub fn fuse_pedicel(
     mode: DepthFusion,
     params: &FusionParams,
 ) -> Result<FusedPedicel, FusionError> {
-    camera.validate()?;
     check_keypoints(depth, obs)?;
     match mode {
         DepthFusion::Sample => sample::sample_pedicel(depth, camera, obs, params),

@@ -80,14 +80,14 @@ pub struct FusedStem {
 }
 
 /// Fits the 3D direction of the stem whose pixels (`(u, v)`, original image, as
-/// `grape::regions::Region::pixels`) are given, from the depth image.
+/// `grape::regions::Region::pixels`) are given, from the depth image. `camera` is taken as
+/// valid (a [`crate::frame::Frame`]'s intrinsics were checked when it was built).
 pub fn fuse_stem(
     depth: &DepthImage,
     camera: &CameraIntrinsics,
     stem_px: &[(u32, u32)],
     params: &StemFusionParams,
 ) -> Result<FusedStem, FusionError> {
-    camera.validate()?;
     let mut valid: Vec<(f64, f64, f64)> = stem_px
         .iter()
         .filter_map(|&(u, v)| {

@@ -51,10 +51,11 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value, json};
 
 use crate::boxes::Detection;
-use crate::camera::{CameraError, CameraIntrinsics};
+use crate::camera::CameraIntrinsics;
 use crate::engine::{Engine, EngineError};
 use crate::formats::ModelSpec;
 use crate::frame::Frame;
+use crate::fusion::StemFusionParams;
 use crate::pipeline::Timings;
 use crate::pose::{CutPose, PoseMethod, frame_from_direction};
 use crate::target::Target;
@@ -225,6 +226,40 @@ impl GrapeParams {
     }
 }
 
+/// [`GrapeParams`] checked once, where they are built ([`GrapeConfig::new`]), with the
+/// constants of the segmented stem's line fit: what the pipeline runs with, so no frame
+/// checks them again.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrapeConfig {
+    params: GrapeParams,
+    stem_fusion: StemFusionParams,
+}
+
+impl GrapeConfig {
+    /// The pipeline's configuration, `params` checked ([`GrapeParams::validate`]).
+    pub fn new(params: GrapeParams, stem_fusion: StemFusionParams) -> Result<Self, GrapeError> {
+        params.validate()?;
+        Ok(Self { params, stem_fusion })
+    }
+
+    /// The P2 parameters.
+    pub fn params(&self) -> &GrapeParams {
+        &self.params
+    }
+
+    /// The stem line fit's constants ([`crate::fusion::fit_stem_points`]).
+    pub fn stem_fusion(&self) -> &StemFusionParams {
+        &self.stem_fusion
+    }
+}
+
+impl Default for GrapeConfig {
+    /// Seed 001's values and the fusion's defaults (valid: a test checks them).
+    fn default() -> Self {
+        Self { params: GrapeParams::default(), stem_fusion: StemFusionParams::default() }
+    }
+}
+
 /// Why the pipeline could not run on a frame (per-target trouble goes in `Target::reason`).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GrapeError {
@@ -249,21 +284,6 @@ pub enum GrapeError {
         /// What was wrong.
         reason: String,
     },
-    /// The depth image's size differs from the colour image's.
-    #[error("depth is {depth_w}×{depth_h} but the colour image is {rgb_w}×{rgb_h}")]
-    DepthSizeMismatch {
-        /// Depth width.
-        depth_w: usize,
-        /// Depth height.
-        depth_h: usize,
-        /// Colour width.
-        rgb_w: u32,
-        /// Colour height.
-        rgb_h: u32,
-    },
-    /// The camera intrinsics are invalid.
-    #[error(transparent)]
-    Camera(#[from] CameraError),
     /// A parameter is out of range.
     #[error("invalid grape parameters: {0}")]
     InvalidParams(String),
@@ -293,24 +313,11 @@ pub fn grape_cut_points(
     detections: &[Detection],
     seg: &ModelSpec,
     engine: &dyn Engine,
-    params: &GrapeParams,
+    config: &GrapeConfig,
     timings: &mut Timings,
 ) -> Result<Vec<GrapeResult>, GrapeError> {
-    params.validate()?;
+    let params = config.params();
     let classes = SegClasses::from_spec(seg)?;
-    if let Some(d) = &frame.depth
-        && (d.width() != frame.width() as usize || d.height() != frame.height() as usize)
-    {
-        return Err(GrapeError::DepthSizeMismatch {
-            depth_w: d.width(),
-            depth_h: d.height(),
-            rgb_w: frame.width(),
-            rgb_h: frame.height(),
-        });
-    }
-    if let Some(c) = &frame.camera {
-        c.validate()?;
-    }
     let started = Instant::now();
     let rois: Vec<Option<Roi>> = detections
         .iter()
@@ -323,22 +330,26 @@ pub fn grape_cut_points(
     let (maps, engine_s) = if to_run.is_empty() {
         (Vec::new(), 0.0)
     } else {
-        segment::segment_rois(&frame.rgb, &to_run, seg, engine)?
+        segment::segment_rois(frame.rgb(), &to_run, seg, engine)?
     };
     let segmented_at = Instant::now();
-    let geometry = match (&frame.depth, &frame.camera) {
-        (Some(d), Some(c)) => Some(Geometry {
-            sampler: DepthSampler::new(
-                d,
-                params.depth_min_m as f32,
-                params.depth_max_m as f32,
-                params.hole_fill_min_neighbours,
-            ),
-            camera: *c,
-        }),
-        _ => None,
+    let geometry = frame.geometry().map(|(d, c)| Geometry {
+        sampler: DepthSampler::new(
+            d,
+            params.depth_min_m as f32,
+            params.depth_max_m as f32,
+            params.hole_fill_min_neighbours,
+        ),
+        camera: *c,
+    });
+    let ctx = Context {
+        frame,
+        classes,
+        params,
+        stem_fusion: config.stem_fusion(),
+        geometry,
+        depth_params: params.depth_stat(),
     };
-    let ctx = Context { frame, classes, params, geometry, depth_params: params.depth_stat() };
     let mut maps = maps.iter();
     let results = detections
         .iter()
@@ -382,6 +393,7 @@ struct Context<'a> {
     frame: &'a Frame,
     classes: SegClasses,
     params: &'a GrapeParams,
+    stem_fusion: &'a StemFusionParams,
     geometry: Option<Geometry<'a>>,
     depth_params: DepthStatParams,
 }
@@ -595,12 +607,8 @@ impl Context<'_> {
                 .collect();
             // The ray-anchored fit of the fusion stage (image direction from the region's 2D
             // axis, tilt from depth); the 3D principal axis when the region is too round.
-            let fused = crate::fusion::fit_stem_points(
-                &geo.camera,
-                &points,
-                &region.pixels,
-                &crate::fusion::StemFusionParams::default(),
-            );
+            let fused =
+                crate::fusion::fit_stem_points(&geo.camera, &points, &region.pixels, self.stem_fusion);
             let direction = fused.as_ref().map(|s| s.direction).or_else(|| {
                 orientation::stem_direction(&points, p.min_orientation_points, p.min_stem_elongation)
                     .map(|a| a.direction)

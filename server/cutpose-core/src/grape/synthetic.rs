@@ -163,13 +163,9 @@ impl Scene {
     /// The frame (timestamp left unset).
     pub fn frame(&self) -> Frame {
         let (w, h) = self.rgb.dimensions();
-        Frame {
-            rgb: self.rgb.clone(),
-            // Sized by construction; `None` (no depth) only if `depth_m` was resized by hand.
-            depth: DepthImage::from_metres(w as usize, h as usize, self.depth_m.clone()),
-            camera: Some(self.camera),
-            timestamp_s: None,
-        }
+        // Sized by construction; no depth only if `depth_m` was resized by hand.
+        let depth = DepthImage::from_metres(w as usize, h as usize, self.depth_m.clone());
+        Frame::new(self.rgb.clone(), depth, Some(self.camera)).expect("a consistent scene")
     }
 }
 

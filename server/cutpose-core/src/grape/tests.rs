@@ -16,7 +16,7 @@ fn cut_points(
     seg: &ModelSpec,
     engine: &dyn Engine,
 ) -> Result<Vec<GrapeResult>, GrapeError> {
-    grape_cut_points(frame, detections, seg, engine, &GrapeParams::default(), &mut Timings::default())
+    grape_cut_points(frame, detections, seg, engine, &GrapeConfig::default(), &mut Timings::default())
 }
 
 fn run(kind: SceneKind) -> GrapeResult {
@@ -127,7 +127,7 @@ fn many_targets_share_one_run_in_chunks() {
     assert_eq!(results.len(), 5);
     assert_eq!(engine.runs(), 3, "batches of 2, 2, 1");
     let mut stages = Timings::default();
-    grape_cut_points(&frame, &dets, &planted_spec("seg", 2), &engine, &GrapeParams::default(), &mut stages)
+    grape_cut_points(&frame, &dets, &planted_spec("seg", 2), &engine, &GrapeConfig::default(), &mut stages)
         .expect("pipeline");
     assert!(stages.total_of("infer:seg") > 0.0 && stages.total_of("postprocess") > 0.0);
     assert!(results.iter().all(|r| r.method == Some(GrapeMethod::Segmented)));
@@ -155,8 +155,8 @@ fn degenerate_boxes_are_reported_not_run() {
 
 #[test]
 fn colour_only_frames_give_the_2d_cut_point() {
-    let (mut frame, det) = standard_scene(SceneKind::StemAndBranch);
-    frame.depth = None;
+    let (frame, det) = standard_scene(SceneKind::StemAndBranch);
+    let frame = frame.without_depth();
     let r = cut_points(&frame, &[det], &planted_spec("seg", 8), &ColourSegmenter::new())
         .expect("pipeline")
         .remove(0);
@@ -172,9 +172,10 @@ fn colour_only_frames_give_the_2d_cut_point() {
 
 #[test]
 fn all_invalid_depth_is_a_reason_not_nan() {
-    let (mut frame, det) = standard_scene(SceneKind::StemAndBranch);
+    let (frame, det) = standard_scene(SceneKind::StemAndBranch);
     let (w, h) = (frame.width() as usize, frame.height() as usize);
-    frame.depth = crate::depth::DepthImage::from_metres(w, h, vec![0.0; w * h]);
+    let zeros = crate::depth::DepthImage::from_metres(w, h, vec![0.0; w * h]);
+    let frame = Frame::new(frame.rgb().clone(), zeros, frame.camera().copied()).expect("frame");
     let r = cut_points(&frame, &[det], &planted_spec("seg", 8), &ColourSegmenter::new())
         .expect("pipeline")
         .remove(0);
@@ -186,8 +187,8 @@ fn all_invalid_depth_is_a_reason_not_nan() {
 }
 
 #[test]
-fn frame_and_model_errors_are_clear() {
-    let (mut frame, det) = standard_scene(SceneKind::ClusterOnly);
+fn model_and_parameter_errors_are_clear() {
+    let (frame, det) = standard_scene(SceneKind::ClusterOnly);
     let engine = ColourSegmenter::new();
     let mut spec = planted_spec("seg", 8);
     spec.class_names = vec!["background".into(), "leaf".into(), "stem".into(), "branch".into()];
@@ -197,11 +198,16 @@ fn frame_and_model_errors_are_clear() {
     spec.class_names.push("extra".into());
     let err = cut_points(&frame, &[det], &spec, &engine).expect_err("channels");
     assert!(matches!(err, GrapeError::BadOutput { .. }), "{err}");
-    frame.depth = crate::depth::DepthImage::from_metres(2, 2, vec![0.5; 4]);
-    let err = cut_points(&frame, &[det], &planted_spec("seg", 8), &engine).expect_err("size");
-    assert!(matches!(err, GrapeError::DepthSizeMismatch { .. }), "{err}");
+    // Parameters are checked once, where the configuration is built; the defaults pass.
     let bad = GrapeParams { depth_bin_m: 0.0, ..Default::default() };
     assert!(matches!(bad.validate(), Err(GrapeError::InvalidParams(_))));
+    let err = GrapeConfig::new(bad, StemFusionParams::default()).expect_err("refused");
+    assert!(matches!(err, GrapeError::InvalidParams(ref m) if m.contains("bin")), "{err}");
+    let out_of_range = GrapeParams { top_band_fraction: 1.5, ..Default::default() };
+    assert!(GrapeConfig::new(out_of_range, StemFusionParams::default()).is_err());
+    let checked =
+        GrapeConfig::new(GrapeParams::default(), StemFusionParams::default()).expect("defaults pass");
+    assert_eq!(checked, GrapeConfig::default());
 }
 
 #[test]
@@ -342,7 +348,7 @@ mod vineyard_scenes {
             let (stem_u, _) = cam.project(&c.stem_bottom).expect("in front");
             let berry = super::super::synthetic::PALETTE[1].1;
             let top_u = (0..scene.frame.width())
-                .find(|&u| scene.frame.rgb.get_pixel(u, c.bbox.y1 as u32).0 == berry)
+                .find(|&u| scene.frame.rgb().get_pixel(u, c.bbox.y1 as u32).0 == berry)
                 .expect("a berry on the box's top row");
             assert!(
                 (f64::from(top_u) - stem_u).abs() > 20.0,

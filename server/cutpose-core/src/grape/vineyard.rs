@@ -469,11 +469,7 @@ impl Raster {
                 (z * (1.0 + 0.01 * n)) as f32
             })
             .collect();
-        Frame {
-            rgb: self.rgb,
-            depth: DepthImage::from_metres(WIDTH as usize, HEIGHT as usize, depth),
-            camera: Some(*camera),
-            timestamp_s: None,
-        }
+        let depth = DepthImage::from_metres(WIDTH as usize, HEIGHT as usize, depth);
+        Frame::new(self.rgb, depth, Some(*camera)).expect("a consistent scene")
     }
 }

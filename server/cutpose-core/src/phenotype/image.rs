@@ -250,7 +250,7 @@ fn analyse_one(
     classes: Vec<PixelClasses>,
     params: &ImageParams,
 ) -> Result<ImageAnalysis, PipelineError> {
-    let (Some(depth), Some(camera)) = (&frame.depth, &frame.camera) else {
+    let (Some(depth), Some(camera)) = (frame.depth(), frame.camera()) else {
         return Err(PipelineError::BadFrame("phenotyping needs depth and camera intrinsics".to_string()));
     };
     let (w, h) = (frame.width(), frame.height());
@@ -292,7 +292,7 @@ fn analyse_one(
         }
     }
     let scale = params.registration_scale(w, h);
-    let mix = registration_mix(&frame.rgb, &segmented, params.mix_fruit_weight, scale);
+    let mix = registration_mix(frame.rgb(), &segmented, params.mix_fruit_weight, scale);
     Ok(ImageAnalysis { fruit, rejected, ribbons, mix })
 }
 
@@ -305,7 +305,7 @@ pub fn analyse_batch(
     engine: &dyn Engine,
     timings: &mut Timings,
 ) -> Result<Vec<ImageAnalysis>, PipelineError> {
-    let images: Vec<&RgbImage> = frames.iter().map(|f| &f.rgb).collect();
+    let images: Vec<&RgbImage> = frames.iter().map(|f| f.rgb()).collect();
     let mut per_model = vec![run_model(&images, models.fruit, engine, timings)?];
     if let Some(r) = models.ribbons.filter(|r| r.name != models.fruit.name) {
         let mut ribbon_only = run_model(&images, r, engine, timings)?;

@@ -97,21 +97,18 @@ pub fn run_apple(
     engine: &dyn Engine,
     timings: &mut Timings,
 ) -> Result<AppleOutput, PipelineError> {
-    let (w, h) = (frame.rgb.width() as usize, frame.rgb.height() as usize);
-    if w == 0 || h == 0 {
-        return Err(PipelineError::BadFrame("empty image".to_string()));
-    }
+    let w = frame.width() as usize;
     let classes = models.segmenter.map(AppleClasses::from_spec).transpose()?;
     let run = DetectorRun { spec: models.detector, nms: params.nms, num_keypoints: 0 };
-    let objects = detect_batch(&[&frame.rgb], &run, engine, timings)?.pop().unwrap_or_default();
+    let objects = detect_batch(&[frame.rgb()], &run, engine, timings)?.pop().unwrap_or_default();
     let labels = match (models.segmenter, classes) {
-        (Some(seg), Some(_)) if !objects.is_empty() || frame.depth.is_some() => {
+        (Some(seg), Some(_)) if !objects.is_empty() || frame.depth().is_some() => {
             Some(segment_frame(frame, seg, engine, timings)?)
         }
         _ => None,
     };
     let obstacle_classes = classes.map(|c| c.obstacles()).unwrap_or_default();
-    let (Some(depth), Some(camera)) = (&frame.depth, &frame.camera) else {
+    let (Some(depth), Some(camera)) = (frame.depth(), frame.camera()) else {
         let targets = objects
             .iter()
             .map(|o| {
@@ -234,18 +231,18 @@ fn segment_frame(
     engine: &dyn Engine,
     timings: &mut Timings,
 ) -> Result<Vec<u8>, PipelineError> {
-    let (w, h) = (i64::from(frame.rgb.width()), i64::from(frame.rgb.height()));
+    let (w, h) = (i64::from(frame.width()), i64::from(frame.height()));
     let side = w.max(h);
     let roi = Roi { x0_px: -(side - w) / 2, y0_px: -(side - h) / 2, side_px: side };
     let start = std::time::Instant::now();
-    let (maps, engine_s) = segment_rois(&frame.rgb, &[roi], seg, engine)?;
+    let (maps, engine_s) = segment_rois(frame.rgb(), &[roi], seg, engine)?;
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
     timings.add(&format!("infer:{}", seg.name), engine_s * 1e3);
     timings.add("postprocess", (total_ms - engine_s * 1e3).max(0.0));
     let map = maps
         .first()
         .ok_or_else(|| PipelineError::Config(format!("segmenter '{}' returned no map", seg.name)))?;
-    let rect = roi.clip(frame.rgb.width(), frame.rgb.height());
+    let rect = roi.clip(frame.width(), frame.height());
     Ok(map.to_image(&roi, &rect).into_raw())
 }
 
@@ -276,7 +273,7 @@ mod tests {
             }
         }
         let depth = DepthImage::from_metres(320, 320, z).expect("size");
-        (Frame::rgbd(RgbImage::new(320, 320), depth, camera), centre)
+        (Frame::rgbd(RgbImage::new(320, 320), depth, camera).expect("frame"), centre)
     }
 
     fn params() -> AppleRunParams {
@@ -307,7 +304,7 @@ mod tests {
         let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
         let engine = FakeEngine::new().with_model("det", planted_detector);
         let models = AppleModels { detector: &det, segmenter: None };
-        let rgb_only = Frame::rgb_only(RgbImage::new(320, 320));
+        let rgb_only = Frame::rgb_only(RgbImage::new(320, 320)).expect("frame");
         let out = run_apple(&rgb_only, &models, &params(), &engine, &mut Timings::default()).expect("run");
         assert!(out.targets[0].reason.as_deref().is_some_and(|r| r.contains("no depth")));
         assert!(out.targets[0].fruit.is_none());

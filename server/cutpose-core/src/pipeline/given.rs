@@ -220,6 +220,7 @@ mod tests {
             DepthImage::from_metres(w, h, depth).expect("size"),
             camera(),
         )
+        .expect("frame")
     }
 
     fn target() -> GivenTarget {

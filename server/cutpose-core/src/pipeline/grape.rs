@@ -8,7 +8,7 @@ use crate::boxes::NmsParams;
 use crate::engine::Engine;
 use crate::formats::ModelSpec;
 use crate::frame::Frame;
-use crate::grape::{GrapeError, GrapeParams, grape_cut_points};
+use crate::grape::{GrapeConfig, GrapeError, grape_cut_points};
 use crate::target::Target;
 
 /// The models of one P2 run.
@@ -24,9 +24,6 @@ impl From<GrapeError> for PipelineError {
     fn from(e: GrapeError) -> Self {
         match e {
             GrapeError::Engine(e) => PipelineError::Engine(e),
-            GrapeError::DepthSizeMismatch { .. } | GrapeError::Camera(_) => {
-                PipelineError::BadFrame(e.to_string())
-            }
             other => PipelineError::Config(other.to_string()),
         }
     }
@@ -38,18 +35,15 @@ pub fn run_grape(
     frame: &Frame,
     models: &GrapeModels<'_>,
     nms: NmsParams,
-    params: &GrapeParams,
+    config: &GrapeConfig,
     base_from_camera: Option<&Isometry3<f64>>,
     engine: &dyn Engine,
     timings: &mut Timings,
 ) -> Result<Vec<Target>, PipelineError> {
-    if frame.rgb.width() == 0 || frame.rgb.height() == 0 {
-        return Err(PipelineError::BadFrame("empty image".to_string()));
-    }
     let run = DetectorRun::new(models.detector, nms);
-    let objects = detect_batch(&[&frame.rgb], &run, engine, timings)?.pop().unwrap_or_default();
+    let objects = detect_batch(&[frame.rgb()], &run, engine, timings)?.pop().unwrap_or_default();
     let detections: Vec<_> = objects.iter().map(|o| o.detection).collect();
-    let results = grape_cut_points(frame, &detections, models.segmenter, engine, params, timings)?;
+    let results = grape_cut_points(frame, &detections, models.segmenter, engine, config, timings)?;
     Ok(results
         .into_iter()
         .map(|r| {

@@ -149,10 +149,7 @@ pub fn run_tomato_batch(
             det_spec.name, det_spec.format
         )));
     }
-    let images: Vec<&RgbImage> = frames.iter().map(|f| &f.rgb).collect();
-    if let Some(f) = frames.iter().find(|f| f.rgb.width() == 0 || f.rgb.height() == 0) {
-        return Err(PipelineError::BadFrame(format!("empty image {}x{}", f.rgb.width(), f.rgb.height())));
-    }
+    let images: Vec<&RgbImage> = frames.iter().map(|f| f.rgb()).collect();
     let run = DetectorRun::new(det_spec, params.nms);
     let objects = detect_batch(&images, &run, engine, timings)?;
 
@@ -330,7 +327,7 @@ pub(super) fn build_target(
         target.reason = Some("keypoint model returned non-finite coordinates".to_string());
         return target;
     }
-    let (Some(depth), Some(camera)) = (&frame.depth, &frame.camera) else {
+    let (Some(depth), Some(camera)) = (frame.depth(), frame.camera()) else {
         target.reason = Some("no depth in the request: 2D results only".to_string());
         return target;
     };
@@ -463,6 +460,7 @@ mod tests {
             DepthImage::from_metres(w, h, depth).expect("size"),
             camera(),
         )
+        .expect("frame")
     }
 
     #[test]
@@ -532,8 +530,8 @@ mod tests {
         assert!(targets[0].reason.as_deref().is_some_and(|r| r.contains("under threshold")));
 
         params.keypoint_threshold = 0.3;
-        let mut f = frame();
-        f.depth = Some(DepthImage::from_metres(640, 480, vec![0.0; 640 * 480]).expect("size"));
+        let zeros = DepthImage::from_metres(640, 480, vec![0.0; 640 * 480]).expect("size");
+        let f = Frame::rgbd(RgbImage::new(640, 480), zeros, camera()).expect("frame");
         let targets = run_tomato(&f, &models, &params, &engine, &mut Timings::default()).expect("runs");
         assert!(targets[0].reason.as_deref().is_some_and(|r| r.contains("no valid depth")));
         let json = serde_json::to_string(&targets).expect("serialises");

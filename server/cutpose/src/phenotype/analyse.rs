@@ -33,10 +33,10 @@ pub fn read_cached(dir: &Path, key: &str) -> anyhow::Result<GrayF32> {
 
 fn decode(file: &RowFile) -> Result<Frame, String> {
     let frame = crate::score::read_frame(&file.frame)?;
-    if frame.camera.is_none() {
+    if frame.camera().is_none() {
         return Err("no camera intrinsics (camera.json beside it or --camera)".to_string());
     }
-    if frame.depth.is_none() {
+    if frame.depth().is_none() {
         return Err("no depth image (<stem>_depth.png beside it)".to_string());
     }
     Ok(frame)
@@ -59,7 +59,7 @@ fn record(
         time: file.name.time.clone(),
         width: frame.map_or(0, Frame::width),
         height: frame.map_or(0, Frame::height),
-        focal_px: frame.and_then(|f| f.camera).map_or(0.0, |c| 0.5 * (c.fx + c.fy)),
+        focal_px: frame.and_then(|f| f.camera()).map_or(0.0, |c| 0.5 * (c.fx + c.fy)),
         registration_scale: scale,
         fruit,
         ribbons,

@@ -469,9 +469,8 @@ impl RawFrame {
             _ => None,
         };
         let camera = camera.map(input::check_camera).transpose().map_err(|e| format!("camera info: {e}"))?;
-        let mut frame = input::frame(rgb, depth, camera).map_err(|e| e.to_string())?;
-        frame.timestamp_s = Some(self.planned.stamp_ns as f64 / 1e9);
-        Ok(frame)
+        let frame = input::frame(rgb, depth, camera).map_err(|e| e.to_string())?;
+        Ok(frame.with_timestamp(Some(self.planned.stamp_ns as f64 / 1e9)))
     }
 }
 

@@ -241,7 +241,7 @@ pub fn write_annotated(
     targets: &[Target],
     obstacles: &[Obstacle],
 ) -> anyhow::Result<()> {
-    let image = annotate(&frame.rgb, frame.camera.as_ref(), targets, obstacles);
+    let image = annotate(frame.rgb(), frame.camera(), targets, obstacles);
     let path = image_path(dir, key);
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
@@ -389,7 +389,7 @@ mod tests {
     #[test]
     fn writes_a_jpeg_at_the_key_path() {
         let dir = std::env::temp_dir().join(format!("cutpose-annotate-{}", std::process::id()));
-        let frame = Frame::rgb_only(RgbImage::from_pixel(64, 48, Rgb([10, 20, 30])));
+        let frame = Frame::rgb_only(RgbImage::from_pixel(64, 48, Rgb([10, 20, 30]))).unwrap();
         write_annotated(&dir, "row1/a.png", &frame, &[], &[]).unwrap();
         let path = image_path(&dir, "row1/a.png");
         assert!(path.ends_with("row1/a.jpg"));

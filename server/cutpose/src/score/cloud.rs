@@ -107,7 +107,7 @@ fn score_one(
         Input::Frame(src) => {
             let frame = super::read_frame(src)?;
             let points = frame_points(&frame, params).map_err(|e| format!("{}: {e}", src.rgb.display()))?;
-            let targets = run_cloud(&points, classifier, params, frame.camera.as_ref(), None, &mut timings)
+            let targets = run_cloud(&points, classifier, params, frame.camera(), None, &mut timings)
                 .map_err(|e| e.to_string())?;
             Ok((targets, [frame.width(), frame.height()]))
         }

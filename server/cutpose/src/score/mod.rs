@@ -42,7 +42,7 @@ use anyhow::Context;
 use cutpose_core::apple::{AppleParams, Obstacle};
 use cutpose_core::boxes::NmsParams;
 use cutpose_core::frame::Frame;
-use cutpose_core::grape::GrapeParams;
+use cutpose_core::grape::GrapeConfig;
 use cutpose_core::pipeline::apple::{AppleModels, AppleRunParams, run_apple};
 use cutpose_core::pipeline::grape::{GrapeModels, run_grape};
 use cutpose_core::pipeline::tomato::{TomatoModels, TomatoParams, run_tomato_batch};
@@ -90,7 +90,7 @@ enum Pipeline<'a> {
     /// P1: all frames of a batch share one detector run and one keypoint run.
     Tomato(TomatoModels<'a>, TomatoParams),
     /// P2: frame by frame (one detector run, one segmentation run over all clusters).
-    Grape(GrapeModels<'a>, NmsParams, GrapeParams),
+    Grape(GrapeModels<'a>, NmsParams, GrapeConfig),
     /// P3: frame by frame (detector, frame-wide branch segmentation, fruit models, octree).
     Apple(AppleModels<'a>, AppleRunParams),
 }
@@ -150,7 +150,7 @@ impl<'a> Pipeline<'a> {
                 if let Some(c) = conf {
                     nms.conf = c;
                 }
-                Pipeline::Grape(models, nms, GrapeParams::default())
+                Pipeline::Grape(models, nms, GrapeConfig::default())
             }
             PipelineModels::Apple(models) => {
                 let mut nms = models.detector.nms;
