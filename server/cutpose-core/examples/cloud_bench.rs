@@ -4,7 +4,8 @@
 //! Speed: one thread, from points (already in memory) to cut poses, at 10k–1M points: the
 //! same three-truss scene rendered at growing resolution (the focal length grows with the
 //! width, so the scene is the same, sampled more densely). Median of `RUNS` runs after a
-//! warm-up. Accuracy: `--accuracy N` runs N scenes (3 trusses each) at 640×480 and prints
+//! warm-up; the stage columns are means. `--widths W,W,…` picks the image widths (default
+//! 118 to 1165 px: about 10k, 20k, 55k, 126k, 380k and 1M points). Accuracy: `--accuracy N` runs N scenes (3 trusses each) at 640×480 and prints
 //! the share of cut points within 5 mm of the peduncle axis, the bunch order and the
 //! direction error.
 //!
@@ -18,6 +19,7 @@ use std::time::Instant;
 
 use cutpose_core::cloud::eval::{BunchTruth, CloudTruth};
 use cutpose_core::cloud::synthetic::{SceneParams, colour_samples, render_trusses};
+use cutpose_core::cloud::voxel::voxelise;
 use cutpose_core::cloud::{
     CloudParams, ColorClassifier, PointXyzRgb, TrainParams, cloud_cut_poses, points_from_frame,
     train_linear_svm,
@@ -39,14 +41,16 @@ fn points_at(width: u32, seed: u64) -> Vec<PointXyzRgb> {
     points_from_frame(&scene.frame, CloudParams::default().depth_range()).expect("points")
 }
 
-fn speed(classifier: &ColorClassifier) {
+fn speed(classifier: &ColorClassifier, widths: &[u32]) {
     let params = CloudParams::default();
     println!(
-        "| points | median ms | ms per 100k points | voxelise | classify | regions | layers | bunches cut |"
+        "| points | dense voxels | median ms | ms per 100k points | voxelise | classify | regions | layers | bunches cut |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
-    for width in [130u32, 226, 306, 414, 720, 1320] {
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for &width in widths {
         let points = points_at(width, 7);
+        let frame = params.layer_frame().expect("frame");
+        let dense = voxelise(&points, &frame, params.sparse_voxel_m, params.dense_voxel_m).dense.len();
         let mut times = Vec::with_capacity(RUNS);
         let mut stages = Timings::default();
         let mut cut = 0;
@@ -65,7 +69,7 @@ fn speed(classifier: &ColorClassifier) {
         let median = times[times.len() / 2];
         let per = |s: &str| stages.total_of(s) / RUNS as f64;
         println!(
-            "| {} | {median:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {cut} |",
+            "| {} | {dense} | {median:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {cut} |",
             points.len(),
             median / points.len() as f64 * 1e5,
             per("voxelise"),
@@ -178,5 +182,11 @@ fn main() {
         accuracy(&classifier, args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(100));
         return;
     }
-    speed(&classifier);
+    let widths = match args.iter().position(|a| a == "--widths") {
+        Some(k) => {
+            args.get(k + 1).map_or(Vec::new(), |s| s.split(',').filter_map(|w| w.parse().ok()).collect())
+        }
+        None => vec![118, 170, 273, 414, 720, 1165],
+    };
+    speed(&classifier, &widths);
 }

@@ -1,12 +1,16 @@
 //! Hashed voxel grids with 26-adjacency, in the layer frame (`+y` up).
 //!
-//! A voxel is found by its packed integer index in a flat open-addressing hash map
-//! (`std`'s SwissTable with the Fx hash, `rustc-hash`) that maps to a slot in one `Vec` of
-//! [`Voxel`]s: building a grid is one pass over the points with no allocation per voxel,
-//! and a neighbour is a hash probe, not a search.
+//! A voxel is found by its packed integer index in a flat open-addressing hash table
+//! (hashbrown's SwissTable, Fx hash from `rustc-hash`) that holds only the voxel's slot in
+//! one `Vec` of [`Voxel`]s (4 bytes a bucket; the key is compared in the voxel itself, which
+//! a hit updates next anyway). Building both grids is one pass over the points with no
+//! allocation per voxel; consecutive points of a scan usually share a voxel, so the pass
+//! probes the table only when the voxel changes. A neighbour is a hash probe, not a search.
 
-use std::collections::HashMap;
+use std::hash::BuildHasher;
 
+use hashbrown::HashTable;
+use hashbrown::hash_table::Entry;
 use rustc_hash::FxBuildHasher;
 
 use super::frame::LayerFrame;
@@ -97,8 +101,29 @@ impl Voxel {
 pub struct VoxelGrid {
     size_m: f64,
     inv_size: f32,
-    slots: HashMap<u64, u32, FxBuildHasher>,
+    /// Slots into `voxels`, hashed by the voxel's packed index.
+    slots: HashTable<u32>,
     voxels: Vec<Voxel>,
+}
+
+fn hash(index: VoxelIndex) -> u64 {
+    FxBuildHasher.hash_one(index.key())
+}
+
+/// `floor(v · inv)` when it lies within ±[`MAX_INDEX`], else `None` (NaN included).
+///
+/// By hand rather than `f32::floor`: without SSE4.1 (the default x86-64 target) `floor` is a
+/// call into libm, six per point in the hot loop. `floor(s) ∈ [−MAX, MAX]` exactly when
+/// `−MAX ≤ s < MAX + 1`; there truncation is exact and is one too high for negative
+/// non-integers.
+#[inline]
+fn floor_index(v: f32, inv: f32) -> Option<i32> {
+    let s = v * inv;
+    if !(s >= -(MAX_INDEX as f32) && s < (MAX_INDEX + 1) as f32) {
+        return None;
+    }
+    let t = s as i32;
+    Some(t - i32::from(t as f32 > s))
 }
 
 impl VoxelGrid {
@@ -107,7 +132,7 @@ impl VoxelGrid {
         Self {
             size_m,
             inv_size: (1.0 / size_m) as f32,
-            slots: HashMap::with_capacity_and_hasher(capacity, FxBuildHasher),
+            slots: HashTable::with_capacity(capacity),
             voxels: Vec::with_capacity(capacity),
         }
     }
@@ -118,34 +143,55 @@ impl VoxelGrid {
     }
 
     /// The index of the voxel holding `p_m` (layer frame), `None` outside the key range.
+    #[inline]
     pub fn index_of(&self, p_m: [f32; 3]) -> Option<VoxelIndex> {
-        let f = |v: f32| {
-            let i = (v * self.inv_size).floor();
-            (i.abs() <= MAX_INDEX as f32).then_some(i as i32)
-        };
-        Some(VoxelIndex { x: f(p_m[0])?, y: f(p_m[1])?, z: f(p_m[2])? })
+        let inv = self.inv_size;
+        Some(VoxelIndex {
+            x: floor_index(p_m[0], inv)?,
+            y: floor_index(p_m[1], inv)?,
+            z: floor_index(p_m[2], inv)?,
+        })
     }
 
-    /// Adds a point (layer frame) to voxel `index`; returns its slot and whether it is new.
-    fn add(&mut self, index: VoxelIndex, p_m: [f32; 3], rgb: [u8; 3]) -> (u32, bool) {
-        let next = self.voxels.len() as u32;
-        let slot = *self.slots.entry(index.key()).or_insert(next);
-        let fresh = slot == next;
-        if fresh {
-            self.voxels.push(Voxel { index, count: 0, sum_m: [0.0; 3], sum_rgb: [0; 3], parent: u32::MAX });
+    /// The slot of voxel `index`, a new empty one if it holds no point yet; whether it is new.
+    fn slot_or_insert(&mut self, index: VoxelIndex) -> (u32, bool) {
+        let voxels = &self.voxels;
+        let entry = self.slots.entry(
+            hash(index),
+            |&s| voxels[s as usize].index == index,
+            |&s| hash(voxels[s as usize].index),
+        );
+        match entry {
+            Entry::Occupied(o) => (*o.get(), false),
+            Entry::Vacant(v) => {
+                let slot = self.voxels.len() as u32;
+                v.insert(slot);
+                self.voxels.push(Voxel {
+                    index,
+                    count: 0,
+                    sum_m: [0.0; 3],
+                    sum_rgb: [0; 3],
+                    parent: u32::MAX,
+                });
+                (slot, true)
+            }
         }
+    }
+
+    /// Adds a point (layer frame) to the voxel in `slot`.
+    #[inline]
+    fn add_to(&mut self, slot: u32, p_m: [f32; 3], rgb: [u8; 3]) {
         let v = &mut self.voxels[slot as usize];
         v.count += 1;
         for k in 0..3 {
             v.sum_m[k] += f64::from(p_m[k]);
             v.sum_rgb[k] += u32::from(rgb[k]);
         }
-        (slot, fresh)
     }
 
     /// The slot of voxel `index`, if it holds points.
     pub fn find(&self, index: VoxelIndex) -> Option<u32> {
-        self.slots.get(&index.key()).copied()
+        self.slots.find(hash(index), |&s| self.voxels[s as usize].index == index).copied()
     }
 
     /// The voxels, by slot.
@@ -169,6 +215,19 @@ impl VoxelGrid {
     }
 }
 
+/// The slot of the voxel the previous point fell in, per grid: in scan order the next point
+/// is usually in the same voxel, and then needs no probe.
+struct LastVoxel {
+    index: VoxelIndex,
+    slot: u32,
+}
+
+impl LastVoxel {
+    fn none() -> Self {
+        Self { index: VoxelIndex { x: i32::MIN, y: i32::MIN, z: i32::MIN }, slot: u32::MAX }
+    }
+}
+
 /// The two grids of P4: sparse for classification and clustering, dense for the cut point.
 #[derive(Debug, Clone)]
 pub struct Voxels {
@@ -181,11 +240,15 @@ pub struct Voxels {
 }
 
 /// Both grids from `points` (camera frame) in one pass, each point turned into `frame`.
+///
+/// Slots are numbered in the order voxels first receive a point, and each voxel sums its
+/// points in point order: the grids do not depend on how the pass finds its voxels.
 pub fn voxelise(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense_m: f64) -> Voxels {
-    // Typical clouds hold ~3 points per dense voxel and ~15 per sparse one; the maps grow
+    // Typical clouds hold ~3 points per dense voxel and ~15 per sparse one; the tables grow
     // past these guesses when they must.
     let mut sparse = VoxelGrid::new(sparse_m, points.len() / 16 + 16);
     let mut dense = VoxelGrid::new(dense_m, points.len() / 3 + 16);
+    let (mut last_sparse, mut last_dense) = (LastVoxel::none(), LastVoxel::none());
     let mut dropped = 0;
     for p in points {
         let q = frame.to_layer(p.xyz_m);
@@ -193,11 +256,18 @@ pub fn voxelise(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense
             dropped += 1;
             continue;
         };
-        let (s, _) = sparse.add(si, q, p.rgb);
-        let (d, fresh) = dense.add(di, q, p.rgb);
-        if fresh {
-            dense.voxels[d as usize].parent = s;
+        if si != last_sparse.index {
+            last_sparse = LastVoxel { index: si, slot: sparse.slot_or_insert(si).0 };
         }
+        sparse.add_to(last_sparse.slot, q, p.rgb);
+        if di != last_dense.index {
+            let (slot, fresh) = dense.slot_or_insert(di);
+            if fresh {
+                dense.voxels[slot as usize].parent = last_sparse.slot;
+            }
+            last_dense = LastVoxel { index: di, slot };
+        }
+        dense.add_to(last_dense.slot, q, p.rgb);
     }
     Voxels { sparse, dense, dropped }
 }
@@ -239,6 +309,107 @@ mod tests {
         assert_eq!(v.sparse.voxel(vox.parent).index, VoxelIndex { x: 0, y: 0, z: 0 });
         let left = v.dense.find(VoxelIndex { x: -1, y: 0, z: 0 }).expect("left voxel");
         assert!(NEIGHBOURS_26.contains(&(-1, 0, 0)) && v.dense.voxel(left).count == 1);
+    }
+
+    #[test]
+    fn the_hand_floor_is_floor_within_the_key_range_and_refuses_beyond() {
+        let max = MAX_INDEX as f32;
+        for v in [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999, -2.999, 1e-7, -1e-7, max, -max, max + 0.5] {
+            assert_eq!(floor_index(v, 1.0), Some(v.floor() as i32), "{v}");
+        }
+        for v in [-max - 1.0, max + 1.0, f32::INFINITY, f32::NEG_INFINITY, f32::NAN] {
+            assert_eq!(floor_index(v, 1.0), None, "{v}");
+        }
+        for k in -2000..2000 {
+            let v = k as f32 * 0.0013;
+            assert_eq!(floor_index(v, 250.0), Some((v * 250.0).floor() as i32), "{v}");
+        }
+    }
+
+    /// The plain pass: `f32::floor`, one `std` map probe per point and grid.
+    fn voxelise_plainly(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense_m: f64) -> Voxels {
+        fn grid(size_m: f64) -> (VoxelGrid, std::collections::HashMap<VoxelIndex, u32>) {
+            (VoxelGrid::new(size_m, 0), std::collections::HashMap::new())
+        }
+        fn index(p: [f32; 3], size_m: f64) -> Option<VoxelIndex> {
+            let f = |v: f32| {
+                let i = (v * (1.0 / size_m) as f32).floor();
+                (i.abs() <= MAX_INDEX as f32).then_some(i as i32)
+            };
+            Some(VoxelIndex { x: f(p[0])?, y: f(p[1])?, z: f(p[2])? })
+        }
+        fn add(
+            g: &mut (VoxelGrid, std::collections::HashMap<VoxelIndex, u32>),
+            i: VoxelIndex,
+        ) -> (u32, bool) {
+            let next = g.0.voxels.len() as u32;
+            let slot = *g.1.entry(i).or_insert(next);
+            if slot == next {
+                g.0.voxels.push(Voxel {
+                    index: i,
+                    count: 0,
+                    sum_m: [0.0; 3],
+                    sum_rgb: [0; 3],
+                    parent: u32::MAX,
+                });
+            }
+            (slot, slot == next)
+        }
+        let (mut sparse, mut dense, mut dropped) = (grid(sparse_m), grid(dense_m), 0);
+        for p in points {
+            let q = frame.to_layer(p.xyz_m);
+            let (Some(si), Some(di)) = (index(q, sparse_m), index(q, dense_m)) else {
+                dropped += 1;
+                continue;
+            };
+            let (s, _) = add(&mut sparse, si);
+            sparse.0.add_to(s, q, p.rgb);
+            let (d, fresh) = add(&mut dense, di);
+            if fresh {
+                dense.0.voxels[d as usize].parent = s;
+            }
+            dense.0.add_to(d, q, p.rgb);
+        }
+        Voxels { sparse: sparse.0, dense: dense.0, dropped }
+    }
+
+    #[test]
+    fn the_one_pass_gives_the_grids_of_the_plain_pass() {
+        use rand::{RngExt, SeedableRng};
+        // Scan-like runs of nearby points (what the last-voxel shortcut sees), jumps, points
+        // on voxel faces, negative coordinates, far and non-finite points; a tilted frame.
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let mut points = Vec::new();
+        let mut p = [0.0f32; 3];
+        for i in 0..20_000 {
+            if i % 97 == 0 {
+                p = std::array::from_fn(|_| rng.random_range(-0.3f32..0.3));
+            }
+            p[0] += rng.random_range(0.0f32..0.003);
+            p[1] += rng.random_range(-0.0005f32..0.0005);
+            let xyz = match i % 1001 {
+                7 => [f32::NAN, p[1], p[2]],
+                8 => [1e7, p[1], p[2]],
+                9 => [0.02, -0.04, 0.012],
+                _ => p,
+            };
+            points.push(PointXyzRgb::new(xyz, [rng.random(), rng.random(), rng.random()]));
+        }
+        let frames = [
+            LayerFrame::identity(),
+            LayerFrame::new(&nalgebra::Vector3::new(0.2, -1.0, 0.3)).expect("frame"),
+        ];
+        for frame in &frames {
+            let fast = voxelise(&points, frame, 0.01, 0.004);
+            let plain = voxelise_plainly(&points, frame, 0.01, 0.004);
+            assert!(fast.dropped >= 2 * 19 && fast.dropped == plain.dropped);
+            assert!(fast.dense.len() > 1000 && fast.sparse.len() > 100);
+            assert_eq!(fast.sparse.voxels(), plain.sparse.voxels(), "same slots, sums bit for bit");
+            assert_eq!(fast.dense.voxels(), plain.dense.voxels());
+            for v in plain.dense.voxels().iter().step_by(7) {
+                assert_eq!(fast.dense.find(v.index).map(|s| fast.dense.voxel(s).index), Some(v.index));
+            }
+        }
     }
 
     #[test]
