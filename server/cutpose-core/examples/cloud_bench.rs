@@ -4,7 +4,8 @@
 //! Speed: one thread, from points (already in memory) to cut poses, at 10k–1M points: the
 //! same three-truss scene rendered at growing resolution (the focal length grows with the
 //! width, so the scene is the same, sampled more densely). Median of `RUNS` runs after a
-//! warm-up; the stage columns are means. `--widths W,W,…` picks the image widths (default
+//! warm-up, wall-clock and thread CPU time (the latter is what other processes on a shared
+//! machine move least); the stage columns are wall-clock means. `--widths W,W,…` picks the image widths (default
 //! 118 to 1165 px: about 10k, 20k, 55k, 126k, 380k and 1M points). Accuracy: `--accuracy N` runs N scenes (3 trusses each) at 640×480 and prints
 //! the share of cut points within 5 mm of the peduncle axis, the bunch order and the
 //! direction error.
@@ -41,37 +42,52 @@ fn points_at(width: u32, seed: u64) -> Vec<PointXyzRgb> {
     points_from_frame(&scene.frame, CloudParams::default().depth_range()).expect("points")
 }
 
+/// CPU time of this thread, ms: unlike wall time, not moved by other processes' turns on
+/// the core.
+fn thread_cpu_ms() -> f64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    t.tv_sec as f64 * 1e3 + t.tv_nsec as f64 * 1e-6
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
 fn speed(classifier: &ColorClassifier, widths: &[u32]) {
     let params = CloudParams::default();
     println!(
-        "| points | dense voxels | median ms | ms per 100k points | voxelise | classify | regions | layers | bunches cut |"
+        "| points | voxels sparse / dense | median ms | CPU ms | CPU ms per 100k points | voxelise | classify | regions | layers | bunches cut |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for &width in widths {
         let points = points_at(width, 7);
         let frame = params.layer_frame().expect("frame");
-        let dense = voxelise(&points, &frame, params.sparse_voxel_m, params.dense_voxel_m).dense.len();
-        let mut times = Vec::with_capacity(RUNS);
+        let grids = voxelise(&points, &frame, params.sparse_voxel_m, params.dense_voxel_m);
+        let voxels = format!("{} / {}", grids.sparse.len(), grids.dense.len());
+        drop(grids);
+        let (mut wall, mut cpu) = (Vec::with_capacity(RUNS), Vec::with_capacity(RUNS));
         let mut stages = Timings::default();
         let mut cut = 0;
         for run in 0..=RUNS {
             let mut t = Timings::default();
-            let start = Instant::now();
+            let (start, cpu_start) = (Instant::now(), thread_cpu_ms());
             let out = cloud_cut_poses(&points, classifier, &params, &mut t).expect("run");
-            let ms = start.elapsed().as_secs_f64() * 1e3;
+            let (ms, cpu_ms) = (start.elapsed().as_secs_f64() * 1e3, thread_cpu_ms() - cpu_start);
+            cut = out.iter().filter(|b| b.cut.is_ok()).count();
+            drop(out);
             if run > 0 {
-                times.push(ms);
+                wall.push(ms);
+                cpu.push(cpu_ms);
                 stages.merge(&t);
             }
-            cut = out.iter().filter(|b| b.cut.is_ok()).count();
         }
-        times.sort_by(f64::total_cmp);
-        let median = times[times.len() / 2];
+        let (wall, cpu) = (median(&mut wall), median(&mut cpu));
         let per = |s: &str| stages.total_of(s) / RUNS as f64;
         println!(
-            "| {} | {dense} | {median:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {cut} |",
+            "| {} | {voxels} | {wall:.2} | {cpu:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {cut} |",
             points.len(),
-            median / points.len() as f64 * 1e5,
+            cpu / points.len() as f64 * 1e5,
             per("voxelise"),
             per("classify"),
             per("regions"),

@@ -129,11 +129,15 @@ fn floor_index(v: f32, inv: f32) -> Option<i32> {
 impl VoxelGrid {
     /// An empty grid of cubes of side `size_m`, with room for about `capacity` voxels.
     pub fn new(size_m: f64, capacity: usize) -> Self {
+        Self::with_capacities(size_m, capacity, capacity)
+    }
+
+    fn with_capacities(size_m: f64, table: usize, voxels: usize) -> Self {
         Self {
             size_m,
             inv_size: (1.0 / size_m) as f32,
-            slots: HashTable::with_capacity(capacity),
-            voxels: Vec::with_capacity(capacity),
+            slots: HashTable::with_capacity(table),
+            voxels: Vec::with_capacity(voxels),
         }
     }
 
@@ -244,10 +248,13 @@ pub struct Voxels {
 /// Slots are numbered in the order voxels first receive a point, and each voxel sums its
 /// points in point order: the grids do not depend on how the pass finds its voxels.
 pub fn voxelise(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense_m: f64) -> Voxels {
-    // Typical clouds hold ~3 points per dense voxel and ~15 per sparse one; the tables grow
-    // past these guesses when they must.
-    let mut sparse = VoxelGrid::new(sparse_m, points.len() / 16 + 16);
-    let mut dense = VoxelGrid::new(dense_m, points.len() / 3 + 16);
+    // A grid has at most one voxel per point. The voxel `Vec`s reserve that much (address
+    // space: only the pages written are ever touched); the tables too for the dense grid (a
+    // sparse view holds about one point per dense voxel) and half of it for the sparse one,
+    // so the pass never rehashes in the common case. A rehash would reread every voxel's
+    // key, the table holding slots only.
+    let mut sparse = VoxelGrid::with_capacities(sparse_m, points.len() / 2 + 16, points.len());
+    let mut dense = VoxelGrid::with_capacities(dense_m, points.len() + 16, points.len());
     let (mut last_sparse, mut last_dense) = (LastVoxel::none(), LastVoxel::none());
     let mut dropped = 0;
     for p in points {
