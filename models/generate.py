@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Generates cutpose's tiny ONNX models with the exact I/O contracts of real exports.
 
-    python models/generate.py             write models/tiny/*.onnx, models/planted/*.onnx
-                                          and models/planted/truth.json
+    python models/generate.py             write models/tiny/*.onnx, models/planted/*.onnx,
+                                          models/planted/truth.json and models/classifier/*
+                                          (P4's colour samples and the SVM trained on them)
     python models/generate.py --check     regenerate into a temporary folder and compare
                                           byte for byte with the committed files
     python models/generate.py --selftest  run every committed file through onnxruntime and
@@ -809,6 +810,96 @@ def semantic_truth(file: str = "planted/grape-stem-semantic.onnx", classes=SEMAN
 
 
 # --------------------------------------------------------------------------------------
+# The colour classifier of pipeline P4 (models/classifier/)
+# --------------------------------------------------------------------------------------
+
+# Base colours of the rendered trusses (server/cutpose-core/src/cloud/synthetic.rs).
+TRUSS_FRUIT = (205.0, 35.0, 25.0)
+TRUSS_STEM = (85.0, 130.0, 45.0)
+TRUSS_LEAF = (50.0, 125.0, 40.0)
+TRUSS_WALL = (120.0, 105.0, 90.0)
+CLASSIFIER_SAMPLES = "classifier/tomato-color-samples.csv"
+CLASSIFIER = "classifier/tomato-color-svm.json"
+
+
+def classifier_samples(seed: int = 301, per_class: int = 300) -> list[tuple[int, int, int, bool]]:
+    """Labelled 8-bit colours as the truss renderer makes them: a base colour (fruit tinted
+    ±25/±15/±10, a leaf shaded ±15), times the view-angle shade 0.55-1, plus noise of
+    sigma 8 levels (Irwin-Hall: 12 uniforms - 6, no libm), clamped and truncated to 8 bits.
+    Half tomato; the other half stem, leaf and wall in turn."""
+    rs = np.random.RandomState(seed)
+
+    def u(lo: float, hi: float) -> float:
+        return lo + (hi - lo) * float(rs.random_sample())
+
+    def pixel(base) -> tuple[int, int, int]:
+        shade = 0.55 + 0.45 * float(rs.random_sample())
+        out = []
+        for c in base:
+            noise = sum(float(v) for v in rs.random_sample(12)) - 6.0
+            out.append(int(min(255.0, max(0.0, c * shade + 8.0 * noise))))
+        return out[0], out[1], out[2]
+
+    samples = []
+    for i in range(per_class):
+        fruit = (TRUSS_FRUIT[0] + u(-25, 25), TRUSS_FRUIT[1] + u(-15, 15), TRUSS_FRUIT[2] + u(-10, 10))
+        samples.append(pixel(fruit) + (True,))
+        if i % 3 == 0:
+            other = TRUSS_STEM
+        elif i % 3 == 1:
+            shade = u(-15, 15)
+            other = (TRUSS_LEAF[0] + shade, TRUSS_LEAF[1] + shade, TRUSS_LEAF[2] + shade * 0.5)
+        else:
+            other = TRUSS_WALL
+        samples.append(pixel(other) + (False,))
+    return samples
+
+
+def train_linear_svm(samples, c: float = 1.0, max_epochs: int = 200, tolerance: float = 0.01,
+                     seed: int = 0x5EED) -> tuple[list[float], float]:
+    """The solver of `cutpose train-svm` (cutpose_core::cloud::svm): dual coordinate descent
+    for the L2-regularised hinge loss (Hsieh et al., ICML 2008), the bias as a constant
+    feature, class-balanced costs. Plain Python floats (IEEE +, -, *, /; no numpy reductions),
+    the pass order from RandomState.permutation: the same bytes on every machine. Returns
+    (weights, bias) on channels in [0, 1]."""
+    n = len(samples)
+    tomato = sum(1 for s in samples if s[3])
+    cost = {True: c * n / (2.0 * tomato), False: c * n / (2.0 * (n - tomato))}
+    xs = [(r / 255.0, g / 255.0, b / 255.0, 1.0) for r, g, b, _ in samples]
+    w = [0.0, 0.0, 0.0, 0.0]
+    alpha = [0.0] * n
+    rs = np.random.RandomState(seed)
+    for _ in range(max_epochs):
+        max_pg, min_pg = -math.inf, math.inf
+        for i in rs.permutation(n):
+            xi, t = xs[i], samples[i][3]
+            yi, ub = (1.0 if t else -1.0), cost[t]
+            g = yi * (w[0] * xi[0] + w[1] * xi[1] + w[2] * xi[2] + w[3] * xi[3]) - 1.0
+            pg = min(g, 0.0) if alpha[i] <= 0.0 else (max(g, 0.0) if alpha[i] >= ub else g)
+            max_pg, min_pg = max(max_pg, pg), min(min_pg, pg)
+            if abs(pg) > 1e-12:
+                qii = xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2] + xi[3] * xi[3]
+                old = alpha[i]
+                alpha[i] = min(max(old - g / qii, 0.0), ub)
+                step = (alpha[i] - old) * yi
+                for k in range(4):
+                    w[k] += step * xi[k]
+        if max_pg - min_pg < tolerance:
+            break
+    return w[:3], w[3]
+
+
+def classifier_files() -> dict[str, str]:
+    """The samples CSV (`cutpose train-svm` reads it) and the classifier trained on it, in
+    the layout of `ColorClassifier::to_json`."""
+    samples = classifier_samples()
+    csv = "r,g,b,label\n" + "".join(f"{r},{g},{b},{'tomato' if t else 'other'}\n" for r, g, b, t in samples)
+    weights, bias = train_linear_svm(samples)
+    svm = {"kind": "linear-svm", "features": "rgb", "weights": weights, "bias": bias}
+    return {CLASSIFIER_SAMPLES: csv, CLASSIFIER: json.dumps(svm, indent=2) + "\n"}
+
+
+# --------------------------------------------------------------------------------------
 # The committed set
 # --------------------------------------------------------------------------------------
 
@@ -880,12 +971,16 @@ def generate(root: Path) -> list[str]:
     rel = "planted/truth.json"
     (root / rel).write_text(json.dumps(truth(), indent=2) + "\n")
     written.append(rel)
+    for rel, text in classifier_files().items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+        written.append(rel)
     return written
 
 
 def committed_files(root: Path) -> set[str]:
     found = set()
-    for sub in ("tiny", "planted"):
+    for sub in ("tiny", "planted", "classifier"):
         for p in (root / sub).glob("*"):
             if p.is_file():
                 found.add(p.relative_to(root).as_posix())
@@ -1371,11 +1466,33 @@ class SelfTest:
                 self.expect(model in names, f"{rel}: pipeline {pname}.{stage} names unknown model {model}")
         print(f"  ok {rel}: {len(names)} models, pipelines {sorted(m.get('pipelines', {}))}")
 
+    # -- classifier (P4) ------------------------------------------------------------------
+
+    def classifier(self):
+        svm = json.loads((self.root / CLASSIFIER).read_text())
+        self.expect(svm.get("kind") == "linear-svm" and svm.get("features") == "rgb", f"{CLASSIFIER}: kind")
+        w, b = svm["weights"], svm["bias"]
+
+        def tomato(rgb) -> bool:
+            return sum(wk * v / 255.0 for wk, v in zip(w, rgb)) + b > 0.0
+
+        rows = (self.root / CLASSIFIER_SAMPLES).read_text().splitlines()[1:]
+        samples = [(int(r), int(g), int(bl), label == "tomato") for r, g, bl, label in (x.split(",") for x in rows)]
+        right = sum(1 for s in samples if tomato(s[:3]) == s[3])
+        self.expect(right >= 0.98 * len(samples), f"{CLASSIFIER}: {right}/{len(samples)} samples right")
+        for shade in (0.55, 1.0):
+            self.expect(tomato([c * shade for c in TRUSS_FRUIT]), f"{CLASSIFIER}: fruit at shade {shade}")
+            for other in (TRUSS_STEM, TRUSS_LEAF, TRUSS_WALL):
+                self.expect(not tomato([c * shade for c in other]), f"{CLASSIFIER}: {other} at shade {shade}")
+        print(f"  ok {CLASSIFIER}: {right}/{len(samples)} samples right, palette separated")
+
     def all(self) -> int:
         print("tiny/")
         self.tiny()
         print("planted/")
         self.planted()
+        print("classifier/")
+        self.classifier()
         print("manifest")
         self.manifest()
         if self.failures:

@@ -60,6 +60,33 @@ fn train_svm_from_a_csv_separates_red_from_green() {
     );
 }
 
+/// The demo classifier (`models/generate.py` trains it, in Python, on the samples it writes
+/// beside it) is what `cutpose train-svm` makes of those samples: the same solver.
+#[test]
+fn train_svm_on_the_committed_samples_gives_the_demo_classifier() {
+    let dir = temp_dir("demo-svm");
+    let samples = root().join("models/classifier/tomato-color-samples.csv");
+    let out = train(&samples, &dir.join("svm.json"));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ours = ColorClassifier::from_json(&std::fs::read(dir.join("svm.json")).expect("json")).expect("ours");
+    let demo = ColorClassifier::from_json(
+        &std::fs::read(root().join("models/classifier/tomato-color-svm.json")).expect("demo"),
+    )
+    .expect("demo classifier");
+    let (a, b) =
+        ([ours.weights.as_slice(), &[ours.bias]].concat(), [demo.weights.as_slice(), &[demo.bias]].concat());
+    let norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let gap = a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    assert!(gap <= 0.02 * norm, "train-svm {ours:?} vs the committed {demo:?}");
+    let csv = std::fs::read_to_string(&samples).expect("samples");
+    for row in csv.lines().skip(1) {
+        let f: Vec<&str> = row.split(',').collect();
+        let rgb = [0, 1, 2].map(|k| f[k].parse::<f32>().expect("channel") / 255.0);
+        assert_eq!(ours.is_tomato(rgb), demo.is_tomato(rgb), "{row}");
+        assert_eq!(demo.is_tomato(rgb), f[3] == "tomato", "{row}");
+    }
+}
+
 #[test]
 fn train_svm_from_images_and_masks_finds_unseen_peduncles() {
     let dir = temp_dir("images");

@@ -4,17 +4,18 @@
 //! Speed: one thread, from points (already in memory) to cut poses, at 10k–1M points: the
 //! same three-truss scene rendered at growing resolution (the focal length grows with the
 //! width, so the scene is the same, sampled more densely). Median of `RUNS` runs after a
-//! warm-up, wall-clock and thread CPU time (the latter is what other processes on a shared
-//! machine move least); the stage columns are wall-clock means. `--widths W,W,…` picks the image widths (default
+//! warm-up, of wall-clock and of thread CPU time (which other processes on a shared machine
+//! move least); the stage columns are wall-clock means. `--widths W,W,…` picks the image widths (default
 //! 118 to 1165 px: about 10k, 20k, 55k, 126k, 380k and 1M points). Accuracy: `--accuracy N` runs N scenes (3 trusses each) at 640×480 and prints
 //! the share of cut points within 5 mm of the peduncle axis, the bunch order and the
 //! direction error.
 //!
 //! `--write-demo [ROOT]` (ROOT: the repository, by default this checkout) writes the demo
 //! cloud `examples/cloud/truss.ply` (binary little endian), its truth
-//! `examples/cloud/truth.json` (the `cutpose score --gt` format) and the demo repository's
-//! classifier `models/classifier/tomato-color-svm.json`, trained on another scene. The
-//! output is deterministic (seeded scenes, seeded solver).
+//! `examples/cloud/truth.json` (the `cutpose score --gt` format); deterministic (seeded
+//! scenes). The demo repository's classifier is not written here: `models/generate.py`
+//! makes it (and `--check` proves it reproduces). The speed and accuracy runs train their
+//! own on the labelled pixels of another scene.
 
 use std::time::Instant;
 
@@ -145,7 +146,7 @@ fn accuracy(classifier: &ColorClassifier, scenes: u64) {
     println!("direction error median {:.1}°, p95 {:.1}°", median(&mut angles), p95(&angles));
 }
 
-fn write_demo(root: &std::path::Path, classifier: &ColorClassifier) {
+fn write_demo(root: &std::path::Path) {
     // A small demo: 480×360 at f = 450 px (a D435's field of view), no wall (≈ 40k points,
     // about 600 kB), the resolution of the suite's accuracy subset.
     let demo =
@@ -165,10 +166,8 @@ property uchar blue\nend_header\n",
         }
         ply.extend_from_slice(&p.rgb);
     }
-    let (examples, models) = (root.join("examples/cloud"), root.join("models/classifier"));
-    for d in [&examples, &models] {
-        std::fs::create_dir_all(d).expect("mkdir");
-    }
+    let examples = root.join("examples/cloud");
+    std::fs::create_dir_all(&examples).expect("mkdir");
     std::fs::write(examples.join("truss.ply"), ply).expect("write ply");
     let round = |p: &nalgebra::Point3<f64>| p.coords.map(|v| (v * 1e6).round() / 1e6).into();
     let bunches = scene
@@ -182,18 +181,17 @@ property uchar blue\nend_header\n",
     let truth = CloudTruth { frames: [("truss.ply".to_string(), bunches)].into() };
     let json = serde_json::to_string_pretty(&truth).expect("json") + "\n";
     std::fs::write(examples.join("truth.json"), json).expect("write truth");
-    std::fs::write(models.join("tomato-color-svm.json"), classifier.to_json() + "\n").expect("write json");
-    println!("wrote {} points to {}, its truth and {}", points.len(), examples.display(), models.display());
+    println!("wrote {} points to {} and its truth", points.len(), examples.display());
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let classifier = classifier();
     if let Some(k) = args.iter().position(|a| a == "--write-demo") {
         let here = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-        write_demo(&args.get(k + 1).map_or(here, std::path::PathBuf::from), &classifier);
+        write_demo(&args.get(k + 1).map_or(here, std::path::PathBuf::from));
         return;
     }
+    let classifier = classifier();
     if let Some(k) = args.iter().position(|a| a == "--accuracy") {
         accuracy(&classifier, args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(100));
         return;
