@@ -422,5 +422,40 @@ fn score_tomato_cloud_over_clouds_and_frames_with_ground_truth() {
     assert_eq!(metrics["order_right"], 3, "{metrics}");
     let csv = std::fs::read_to_string(out.join("targets.csv")).expect("targets.csv");
     assert!(csv.contains("cloud-energy"), "{csv}");
-    let _ = std::fs::remove_dir_all(&dir);
+
+    // Two shards (scene.png in 0/2, the clouds in 1/2), merged with the same truth: the
+    // union is scored like the one run above.
+    let score = |extra: &[&str]| {
+        let run = Command::new(common::binary())
+            .args(["score", dir.to_str().expect("utf-8"), "--pipeline", "tomato-cloud"])
+            .args(["--models", repo.to_str().expect("utf-8")])
+            .args(extra)
+            .output()
+            .expect("cutpose runs");
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    };
+    let shards = [temp_dir("score-shard0"), temp_dir("score-shard1")];
+    for (i, s) in shards.iter().enumerate() {
+        score(&["--shard", &format!("{i}/2"), "--out", s.to_str().expect("utf-8")]);
+    }
+    let merged = temp_dir("score-merged");
+    let run = Command::new(common::binary())
+        .args(["score", "merge"])
+        .args(shards.iter().map(|s| s.to_str().expect("utf-8")))
+        .args(["--out", merged.to_str().expect("utf-8"), "--gt", gt.to_str().expect("utf-8")])
+        .output()
+        .expect("cutpose runs");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("merged 2 shards: 3 frames"), "{stdout}");
+    for file in ["metrics.json", "targets.csv"] {
+        assert_eq!(
+            std::fs::read_to_string(merged.join(file)).expect("merged output"),
+            std::fs::read_to_string(out.join(file)).expect("unsharded output"),
+            "{file}"
+        );
+    }
+    for d in [&dir, &out, &merged, &shards[0], &shards[1]] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

@@ -2,7 +2,8 @@
 //! `.pcd`) or of RGB-D frames (the usual pairing rules of [`super::source`]), or both, with
 //! the same journal and outputs as the other pipelines. `--gt FILE` scores the cut points
 //! against known peduncle axes ([`cutpose_core::cloud::eval`]: hit rate within 5 mm,
-//! distance statistics, bunch order) into `metrics.json`.
+//! distance statistics, bunch order) into `metrics.json`; `score merge --gt` of its shards
+//! scores the union the same way ([`evaluate_run`]).
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -208,13 +209,7 @@ pub fn run(args: &ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCod
     records.sort_by(|a, b| a.frame.cmp(&b.frame));
     super::write_outputs(&records, &args.out, args.save_txt, args.fps, None)?;
     if let Some(gt) = &args.gt {
-        let truth: CloudTruth = serde_json::from_slice(
-            &std::fs::read(gt).with_context(|| format!("reading ground truth {}", gt.display()))?,
-        )
-        .with_context(|| format!("ground truth {}", gt.display()))?;
-        let report = score_against(&truth, &records);
-        println!("{}", report.render_table());
-        journal::write_atomic(&args.out.join("metrics.json"), &serde_json::to_vec_pretty(&report)?)?;
+        evaluate_run(&records, gt, &args.out)?;
     }
     let elapsed = started.elapsed().as_secs_f64();
     println!(
@@ -225,6 +220,18 @@ pub fn run(args: &ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCod
     );
     engine.shutdown();
     Ok(ExitCode::SUCCESS)
+}
+
+/// `metrics.json` and the table of `records` (sorted by key) against the truth file `gt`:
+/// after `score --gt` and after `score merge --gt` of a tomato-cloud run alike.
+pub(super) fn evaluate_run(records: &[FrameRecord], gt: &Path, out: &Path) -> anyhow::Result<()> {
+    let truth: CloudTruth = serde_json::from_slice(
+        &std::fs::read(gt).with_context(|| format!("reading ground truth {}", gt.display()))?,
+    )
+    .with_context(|| format!("ground truth {}", gt.display()))?;
+    let report = score_against(&truth, records);
+    println!("{}", report.render_table());
+    journal::write_atomic(&out.join("metrics.json"), &serde_json::to_vec_pretty(&report)?)
 }
 
 /// The frames with truth, each with its cut points in target order.

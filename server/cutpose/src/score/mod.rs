@@ -409,8 +409,10 @@ fn merge(args: &MergeArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("--out {} is one of the shards: merge into a new folder", args.out.display());
     }
     let (records, info) = shard::gather(&args.shards)?;
+    // A tomato-cloud run's truth is a peduncle file (cloud::eval), not detections.
+    let cloud = info.pipeline == PipelineKind::TomatoCloud;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    if args.gt.is_some() {
+    if args.gt.is_some() && !cloud {
         fonts::init(args.font.as_deref());
     }
     let mut lines = Vec::new();
@@ -420,7 +422,7 @@ fn merge(args: &MergeArgs) -> anyhow::Result<ExitCode> {
     }
     journal::write_atomic(&args.out.join("frames.jsonl"), &lines)?;
     let coco_gt = match &args.gt {
-        Some(p) if p.is_file() => {
+        Some(p) if p.is_file() && !cloud => {
             let dataset = gt::read_coco(p)?;
             let ids = gt::CocoIds::new(&dataset, &info.class_names);
             Some((dataset, ids))
@@ -428,8 +430,10 @@ fn merge(args: &MergeArgs) -> anyhow::Result<ExitCode> {
         _ => None,
     };
     write_outputs(&records, &args.out, args.save_txt, args.fps, coco_gt.as_ref().map(|(d, i)| (d, i)))?;
-    if let Some(gt_path) = &args.gt {
-        evaluate(&records, gt_path, (&info.class_names, &info.keypoint_names), &args.out)?;
+    match &args.gt {
+        Some(gt_path) if cloud => cloud::evaluate_run(&records, gt_path, &args.out)?,
+        Some(gt_path) => evaluate(&records, gt_path, (&info.class_names, &info.keypoint_names), &args.out)?,
+        None => {}
     }
     let skipped = records.iter().filter(|r| r.error.is_some()).count();
     let targets: usize = records.iter().map(|r| r.targets.len()).sum();
