@@ -4,8 +4,9 @@
 //! (hashbrown's SwissTable, Fx hash from `rustc-hash`) that holds only the voxel's slot in
 //! one `Vec` of [`Voxel`]s (4 bytes a bucket; the key is compared in the voxel itself, which
 //! a hit updates next anyway). Building both grids is one pass over the points with no
-//! allocation per voxel; consecutive points of a scan usually share a voxel, so the pass
-//! probes the table only when the voxel changes. A neighbour is a hash probe, not a search.
+//! allocation per voxel; a scan's next point is usually in a voxel touched a moment ago,
+//! so a small direct-mapped cache of recent slots spares most probes of the large tables.
+//! A neighbour is a hash probe, not a search.
 
 use std::hash::BuildHasher;
 
@@ -219,16 +220,36 @@ impl VoxelGrid {
     }
 }
 
-/// The slot of the voxel the previous point fell in, per grid: in scan order the next point
-/// is usually in the same voxel, and then needs no probe.
-struct LastVoxel {
-    index: VoxelIndex,
-    slot: u32,
+/// Slots of recently touched voxels, direct-mapped by packed key: a scan's next point is
+/// usually in the voxel of the previous point or of the point one row up, and a hit here
+/// (L1-resident) spares a probe of the grid's table (far larger than the caches at 10⁵–10⁶
+/// points). A key never changes slot, so an entry is never stale; a miss only costs a probe.
+struct RecentVoxels {
+    keys: [u64; RECENT],
+    slots: [u32; RECENT],
 }
 
-impl LastVoxel {
-    fn none() -> Self {
-        Self { index: VoxelIndex { x: i32::MIN, y: i32::MIN, z: i32::MIN }, slot: u32::MAX }
+/// Entries of [`RecentVoxels`]: two scan rows of dense voxels at 1–2 Mpx.
+const RECENT: usize = 1024;
+
+impl RecentVoxels {
+    fn new() -> Self {
+        // No packed key has its top bit set.
+        Self { keys: [u64::MAX; RECENT], slots: [0; RECENT] }
+    }
+
+    /// The slot of `index` in `grid` (a new voxel if it is not there yet); whether it is new.
+    #[inline]
+    fn slot(&mut self, grid: &mut VoxelGrid, index: VoxelIndex) -> (u32, bool) {
+        let key = index.key();
+        // Fibonacci hashing: the top bits of key × 2⁶⁴/φ.
+        let e = (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - RECENT.trailing_zeros())) as usize;
+        if self.keys[e] == key {
+            return (self.slots[e], false);
+        }
+        let (slot, fresh) = grid.slot_or_insert(index);
+        (self.keys[e], self.slots[e]) = (key, slot);
+        (slot, fresh)
     }
 }
 
@@ -248,14 +269,16 @@ pub struct Voxels {
 /// Slots are numbered in the order voxels first receive a point, and each voxel sums its
 /// points in point order: the grids do not depend on how the pass finds its voxels.
 pub fn voxelise(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense_m: f64) -> Voxels {
-    // A grid has at most one voxel per point. The voxel `Vec`s reserve that much (address
-    // space: only the pages written are ever touched); the tables too for the dense grid (a
-    // sparse view holds about one point per dense voxel) and half of it for the sparse one,
-    // so the pass never rehashes in the common case. A rehash would reread every voxel's
-    // key, the table holding slots only.
-    let mut sparse = VoxelGrid::with_capacities(sparse_m, points.len() / 2 + 16, points.len());
-    let mut dense = VoxelGrid::with_capacities(dense_m, points.len() + 16, points.len());
-    let (mut last_sparse, mut last_dense) = (LastVoxel::none(), LastVoxel::none());
+    // A grid has at most one voxel per point: the voxel `Vec`s reserve that much (address
+    // space; only the pages written are ever touched) and never move. The tables start at
+    // half and an eighth of it: a sparse view holds about one point per dense voxel and a
+    // few per sparse one, a dense view several per dense voxel, and a table far larger than
+    // its voxels spreads their probes over memory the caches do not hold. They double when
+    // they must (rereading each slot's key in its voxel).
+    let mut sparse = VoxelGrid::with_capacities(sparse_m, points.len() / 8 + 16, points.len());
+    let mut dense = VoxelGrid::with_capacities(dense_m, points.len() / 2 + 16, points.len());
+    let (mut recent_sparse, mut recent_dense) =
+        (Box::new(RecentVoxels::new()), Box::new(RecentVoxels::new()));
     let mut dropped = 0;
     for p in points {
         let q = frame.to_layer(p.xyz_m);
@@ -263,18 +286,13 @@ pub fn voxelise(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense
             dropped += 1;
             continue;
         };
-        if si != last_sparse.index {
-            last_sparse = LastVoxel { index: si, slot: sparse.slot_or_insert(si).0 };
+        let (s, _) = recent_sparse.slot(&mut sparse, si);
+        sparse.add_to(s, q, p.rgb);
+        let (d, fresh) = recent_dense.slot(&mut dense, di);
+        if fresh {
+            dense.voxels[d as usize].parent = s;
         }
-        sparse.add_to(last_sparse.slot, q, p.rgb);
-        if di != last_dense.index {
-            let (slot, fresh) = dense.slot_or_insert(di);
-            if fresh {
-                dense.voxels[slot as usize].parent = last_sparse.slot;
-            }
-            last_dense = LastVoxel { index: di, slot };
-        }
-        dense.add_to(last_dense.slot, q, p.rgb);
+        dense.add_to(d, q, p.rgb);
     }
     Voxels { sparse, dense, dropped }
 }
