@@ -270,13 +270,14 @@ pub struct Voxels {
 /// points in point order: the grids do not depend on how the pass finds its voxels.
 pub fn voxelise(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense_m: f64) -> Voxels {
     // A grid has at most one voxel per point: the voxel `Vec`s reserve that much (address
-    // space; only the pages written are ever touched) and never move. The tables start at
-    // half and an eighth of it: a sparse view holds about one point per dense voxel and a
-    // few per sparse one, a dense view several per dense voxel, and a table far larger than
-    // its voxels spreads their probes over memory the caches do not hold. They double when
-    // they must (rereading each slot's key in its voxel).
-    let mut sparse = VoxelGrid::with_capacities(sparse_m, points.len() / 8 + 16, points.len());
-    let mut dense = VoxelGrid::with_capacities(dense_m, points.len() / 2 + 16, points.len());
+    // space; only the pages written are ever touched) and never move. The tables too, up to
+    // 2¹⁶ sparse and 2¹⁸ dense voxels, so a cloud of up to 65k points never rehashes; past
+    // that a scan is denser than the voxels (dense voxels grow slower than points: 0.9 of
+    // them at 55k points, 0.4 at 1M in `cloud_bench`), and a table far larger than its
+    // voxels would spread their probes over memory the caches do not hold. A full table
+    // doubles, rereading each slot's key in its voxel.
+    let mut sparse = VoxelGrid::with_capacities(sparse_m, points.len().min(1 << 16) + 16, points.len());
+    let mut dense = VoxelGrid::with_capacities(dense_m, points.len().min(1 << 18) + 16, points.len());
     let (mut recent_sparse, mut recent_dense) =
         (Box::new(RecentVoxels::new()), Box::new(RecentVoxels::new()));
     let mut dropped = 0;
