@@ -269,15 +269,16 @@ pub struct Voxels {
 /// Slots are numbered in the order voxels first receive a point, and each voxel sums its
 /// points in point order: the grids do not depend on how the pass finds its voxels.
 pub fn voxelise(points: &[PointXyzRgb], frame: &LayerFrame, sparse_m: f64, dense_m: f64) -> Voxels {
-    // A grid has at most one voxel per point: the voxel `Vec`s reserve that much (address
-    // space; only the pages written are ever touched) and never move. The tables too, up to
-    // 2¹⁶ sparse and 2¹⁸ dense voxels, so a cloud of up to 65k points never rehashes; past
-    // that a scan is denser than the voxels (dense voxels grow slower than points: 0.9 of
-    // them at 55k points, 0.4 at 1M in `cloud_bench`), and a table far larger than its
-    // voxels would spread their probes over memory the caches do not hold. A full table
-    // doubles, rereading each slot's key in its voxel.
-    let mut sparse = VoxelGrid::with_capacities(sparse_m, points.len().min(1 << 16) + 16, points.len());
-    let mut dense = VoxelGrid::with_capacities(dense_m, points.len().min(1 << 18) + 16, points.len());
+    // A grid has at most one voxel per point. The voxel `Vec`s reserve that much, up to 2²²
+    // voxels (address space, 235 MB; only the pages written are touched), so they do not move
+    // below 4M points. The tables do too, up to 2¹⁶ sparse and 2¹⁸ dense voxels, so a cloud
+    // of up to 65k points never rehashes; past that a scan is denser than the voxels (dense
+    // voxels grow slower than points: 0.9 of them at 55k points, 0.4 at 1M in `cloud_bench`),
+    // and a table far larger than its voxels would spread their probes over memory the
+    // caches do not hold. A full table doubles, rereading each slot's key in its voxel.
+    let reserve = points.len().min(1 << 22);
+    let mut sparse = VoxelGrid::with_capacities(sparse_m, points.len().min(1 << 16) + 16, reserve);
+    let mut dense = VoxelGrid::with_capacities(dense_m, points.len().min(1 << 18) + 16, reserve);
     let (mut recent_sparse, mut recent_dense) =
         (Box::new(RecentVoxels::new()), Box::new(RecentVoxels::new()));
     let mut dropped = 0;
@@ -402,7 +403,7 @@ mod tests {
     #[test]
     fn the_one_pass_gives_the_grids_of_the_plain_pass() {
         use rand::{RngExt, SeedableRng};
-        // Scan-like runs of nearby points (what the last-voxel shortcut sees), jumps, points
+        // Scan-like runs of nearby points (what the cache of recent slots sees), jumps, points
         // on voxel faces, negative coordinates, far and non-finite points; a tilted frame.
         let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
         let mut points = Vec::new();
@@ -436,6 +437,20 @@ mod tests {
                 assert_eq!(fast.dense.find(v.index).map(|s| fast.dense.voxel(s).index), Some(v.index));
             }
         }
+    }
+
+    #[test]
+    fn a_table_that_grows_still_finds_every_voxel() {
+        let mut grid = VoxelGrid::new(0.004, 0);
+        let index = |i: i32| VoxelIndex { x: i % 17 - 8, y: i / 289 - 3, z: (i / 17) % 17 - 8 };
+        for i in 0..5000 {
+            assert_eq!(grid.slot_or_insert(index(i)), (i as u32, true));
+        }
+        for i in 0..5000 {
+            assert_eq!(grid.slot_or_insert(index(i)), (i as u32, false), "after the rehashes");
+            assert_eq!(grid.find(index(i)), Some(i as u32));
+        }
+        assert_eq!(grid.find(VoxelIndex { x: 100, y: 0, z: 0 }), None);
     }
 
     #[test]
