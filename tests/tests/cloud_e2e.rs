@@ -59,6 +59,33 @@ fn train_svm_from_a_csv_separates_red_from_green() {
     );
 }
 
+/// The demo classifier (`models/generate.py` trains it, in Python, on the samples it writes
+/// beside it) is what `cutpose train-svm` makes of those samples: the same solver.
+#[test]
+fn train_svm_on_the_committed_samples_gives_the_demo_classifier() {
+    let dir = temp_dir("demo-svm");
+    let samples = root().join("models/classifier/tomato-color-samples.csv");
+    let out = train(&samples, &dir.join("svm.json"));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ours = ColorClassifier::from_json(&std::fs::read(dir.join("svm.json")).expect("json")).expect("ours");
+    let demo = ColorClassifier::from_json(
+        &std::fs::read(root().join("models/classifier/tomato-color-svm.json")).expect("demo"),
+    )
+    .expect("demo classifier");
+    let (a, b) =
+        ([ours.weights.as_slice(), &[ours.bias]].concat(), [demo.weights.as_slice(), &[demo.bias]].concat());
+    let norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let gap = a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    assert!(gap <= 0.02 * norm, "train-svm {ours:?} vs the committed {demo:?}");
+    let csv = std::fs::read_to_string(&samples).expect("samples");
+    for row in csv.lines().skip(1) {
+        let f: Vec<&str> = row.split(',').collect();
+        let rgb = [0, 1, 2].map(|k| f[k].parse::<f32>().expect("channel") / 255.0);
+        assert_eq!(ours.is_tomato(rgb), demo.is_tomato(rgb), "{row}");
+        assert_eq!(demo.is_tomato(rgb), f[3] == "tomato", "{row}");
+    }
+}
+
 #[test]
 fn train_svm_from_images_and_masks_finds_unseen_peduncles() {
     let dir = temp_dir("images");
@@ -376,5 +403,40 @@ fn score_tomato_cloud_over_clouds_and_frames_with_ground_truth() {
     assert_eq!(metrics["order_right"], 3, "{metrics}");
     let csv = std::fs::read_to_string(out.join("targets.csv")).expect("targets.csv");
     assert!(csv.contains("cloud-energy"), "{csv}");
-    let _ = std::fs::remove_dir_all(&dir);
+
+    // Two shards (scene.png in 0/2, the clouds in 1/2), merged with the same truth: the
+    // union is scored like the one run above.
+    let score = |extra: &[&str]| {
+        let run = Command::new(common::binary())
+            .args(["score", dir.to_str().expect("utf-8"), "--pipeline", "tomato-cloud"])
+            .args(["--models", repo.to_str().expect("utf-8")])
+            .args(extra)
+            .output()
+            .expect("cutpose runs");
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    };
+    let shards = [temp_dir("score-shard0"), temp_dir("score-shard1")];
+    for (i, s) in shards.iter().enumerate() {
+        score(&["--shard", &format!("{i}/2"), "--out", s.to_str().expect("utf-8")]);
+    }
+    let merged = temp_dir("score-merged");
+    let run = Command::new(common::binary())
+        .args(["score", "merge"])
+        .args(shards.iter().map(|s| s.to_str().expect("utf-8")))
+        .args(["--out", merged.to_str().expect("utf-8"), "--gt", gt.to_str().expect("utf-8")])
+        .output()
+        .expect("cutpose runs");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("merged 2 shards: 3 frames"), "{stdout}");
+    for file in ["metrics.json", "targets.csv"] {
+        assert_eq!(
+            std::fs::read_to_string(merged.join(file)).expect("merged output"),
+            std::fs::read_to_string(out.join(file)).expect("unsharded output"),
+            "{file}"
+        );
+    }
+    for d in [&dir, &out, &merged, &shards[0], &shards[1]] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

@@ -4,20 +4,24 @@
 //! Speed: one thread, from points (already in memory) to cut poses, at 10k–1M points: the
 //! same three-truss scene rendered at growing resolution (the focal length grows with the
 //! width, so the scene is the same, sampled more densely). Median of `RUNS` runs after a
-//! warm-up. Accuracy: `--accuracy N` runs N scenes (3 trusses each) at 640×480 and prints
+//! warm-up, of wall-clock and of thread CPU time (which other processes on a shared machine
+//! move least); the stage columns are wall-clock means. `--widths W,W,…` picks the image widths (default
+//! 118 to 1165 px: about 10k, 20k, 55k, 126k, 380k and 1M points). Accuracy: `--accuracy N` runs N scenes (3 trusses each) at 640×480 and prints
 //! the share of cut points within 5 mm of the peduncle axis, the bunch order and the
 //! direction error.
 //!
 //! `--write-demo [ROOT]` (ROOT: the repository, by default this checkout) writes the demo
 //! cloud `examples/cloud/truss.ply` (binary little endian), its truth
-//! `examples/cloud/truth.json` (the `cutpose score --gt` format) and the demo repository's
-//! classifier `models/classifier/tomato-color-svm.json`, trained on another scene. The
-//! output is deterministic (seeded scenes, seeded solver).
+//! `examples/cloud/truth.json` (the `cutpose score --gt` format); deterministic (seeded
+//! scenes). The demo repository's classifier is not written here: `models/generate.py`
+//! makes it (and `--check` proves it reproduces). The speed and accuracy runs train their
+//! own on the labelled pixels of another scene.
 
 use std::time::Instant;
 
 use cutpose_core::cloud::eval::{BunchTruth, CloudTruth};
 use cutpose_core::cloud::synthetic::{SceneParams, colour_samples, render_trusses};
+use cutpose_core::cloud::voxel::voxelise;
 use cutpose_core::cloud::{
     CloudParams, ColorClassifier, PointXyzRgb, TrainParams, cloud_cut_poses, points_from_frame,
     train_linear_svm,
@@ -39,35 +43,52 @@ fn points_at(width: u32, seed: u64) -> Vec<PointXyzRgb> {
     points_from_frame(&scene.frame, CloudParams::default().depth_range()).expect("points")
 }
 
-fn speed(classifier: &ColorClassifier) {
+/// CPU time of this thread, ms: unlike wall time, not moved by other processes' turns on
+/// the core.
+fn thread_cpu_ms() -> f64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    t.tv_sec as f64 * 1e3 + t.tv_nsec as f64 * 1e-6
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn speed(classifier: &ColorClassifier, widths: &[u32]) {
     let params = CloudParams::default();
     println!(
-        "| points | median ms | ms per 100k points | voxelise | classify | regions | layers | bunches cut |"
+        "| points | voxels sparse / dense | median ms | CPU ms | CPU ms per 100k points | voxelise | classify | regions | layers | bunches cut |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
-    for width in [130u32, 226, 306, 414, 720, 1320] {
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for &width in widths {
         let points = points_at(width, 7);
-        let mut times = Vec::with_capacity(RUNS);
+        let frame = params.layer_frame().expect("frame");
+        let grids = voxelise(&points, &frame, params.sparse_voxel_m, params.dense_voxel_m);
+        let voxels = format!("{} / {}", grids.sparse.len(), grids.dense.len());
+        drop(grids);
+        let (mut wall, mut cpu) = (Vec::with_capacity(RUNS), Vec::with_capacity(RUNS));
         let mut stages = Timings::default();
         let mut cut = 0;
         for run in 0..=RUNS {
             let mut t = Timings::default();
-            let start = Instant::now();
+            let (start, cpu_start) = (Instant::now(), thread_cpu_ms());
             let out = cloud_cut_poses(&points, classifier, &params, &mut t).expect("run");
-            let ms = start.elapsed().as_secs_f64() * 1e3;
+            let (ms, cpu_ms) = (start.elapsed().as_secs_f64() * 1e3, thread_cpu_ms() - cpu_start);
+            cut = out.iter().filter(|b| b.cut.is_ok()).count();
+            drop(out);
             if run > 0 {
-                times.push(ms);
+                wall.push(ms);
+                cpu.push(cpu_ms);
                 stages.merge(&t);
             }
-            cut = out.iter().filter(|b| b.cut.is_ok()).count();
         }
-        times.sort_by(f64::total_cmp);
-        let median = times[times.len() / 2];
+        let (wall, cpu) = (median(&mut wall), median(&mut cpu));
         let per = |s: &str| stages.total_of(s) / RUNS as f64;
         println!(
-            "| {} | {median:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {cut} |",
+            "| {} | {voxels} | {wall:.2} | {cpu:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {cut} |",
             points.len(),
-            median / points.len() as f64 * 1e5,
+            cpu / points.len() as f64 * 1e5,
             per("voxelise"),
             per("classify"),
             per("regions"),
@@ -125,7 +146,7 @@ fn accuracy(classifier: &ColorClassifier, scenes: u64) {
     println!("direction error median {:.1}°, p95 {:.1}°", median(&mut angles), p95(&angles));
 }
 
-fn write_demo(root: &std::path::Path, classifier: &ColorClassifier) {
+fn write_demo(root: &std::path::Path) {
     // A small demo: 480×360 at f = 450 px (a D435's field of view), no wall (≈ 40k points,
     // about 600 kB), the resolution of the suite's accuracy subset.
     let demo =
@@ -145,10 +166,8 @@ property uchar blue\nend_header\n",
         }
         ply.extend_from_slice(&p.rgb);
     }
-    let (examples, models) = (root.join("examples/cloud"), root.join("models/classifier"));
-    for d in [&examples, &models] {
-        std::fs::create_dir_all(d).expect("mkdir");
-    }
+    let examples = root.join("examples/cloud");
+    std::fs::create_dir_all(&examples).expect("mkdir");
     std::fs::write(examples.join("truss.ply"), ply).expect("write ply");
     let round = |p: &nalgebra::Point3<f64>| p.coords.map(|v| (v * 1e6).round() / 1e6).into();
     let bunches = scene
@@ -162,21 +181,26 @@ property uchar blue\nend_header\n",
     let truth = CloudTruth { frames: [("truss.ply".to_string(), bunches)].into() };
     let json = serde_json::to_string_pretty(&truth).expect("json") + "\n";
     std::fs::write(examples.join("truth.json"), json).expect("write truth");
-    std::fs::write(models.join("tomato-color-svm.json"), classifier.to_json() + "\n").expect("write json");
-    println!("wrote {} points to {}, its truth and {}", points.len(), examples.display(), models.display());
+    println!("wrote {} points to {} and its truth", points.len(), examples.display());
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let classifier = classifier();
     if let Some(k) = args.iter().position(|a| a == "--write-demo") {
         let here = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-        write_demo(&args.get(k + 1).map_or(here, std::path::PathBuf::from), &classifier);
+        write_demo(&args.get(k + 1).map_or(here, std::path::PathBuf::from));
         return;
     }
+    let classifier = classifier();
     if let Some(k) = args.iter().position(|a| a == "--accuracy") {
         accuracy(&classifier, args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(100));
         return;
     }
-    speed(&classifier);
+    let widths = match args.iter().position(|a| a == "--widths") {
+        Some(k) => {
+            args.get(k + 1).map_or(Vec::new(), |s| s.split(',').filter_map(|w| w.parse().ok()).collect())
+        }
+        None => vec![118, 170, 273, 414, 720, 1165],
+    };
+    speed(&classifier, &widths);
 }
