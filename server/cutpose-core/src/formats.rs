@@ -322,155 +322,173 @@ pub fn check_contract(
     if !format.is_graph() {
         return Err(format!("{format} is a weights file, not a graph"));
     }
-    let describe = |ts: &[TensorInfo]| ts.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(", ");
-    let found = || format!("found inputs [{}], outputs [{}]", describe(inputs), describe(outputs));
-    let image = match inputs {
-        [only] => only,
-        _ => return Err(format!("{format} expects exactly one image input; {}", found())),
-    };
-    let input_name = match format {
-        ModelFormat::Rtmdet | ModelFormat::Simcc => "input",
-        ModelFormat::Semantic => image.name.as_str(),
-        _ => "images",
-    };
-    if image.name != input_name || image.dtype != ElementType::F32 || image.shape.len() != 4 {
-        return Err(format!("{format} expects input '{input_name}' float32[B,3,H,W]; {}", found()));
-    }
-    if image.shape[1].is_some_and(|c| c != 3) {
-        return Err(format!("{format} expects 3 input channels; {}", found()));
-    }
-    let mut facts = ContractFacts {
-        input_h: image.shape[2],
-        input_w: image.shape[3],
-        dynamic_batch: image.shape[0].is_none(),
-        ..Default::default()
-    };
-    let want = |names: &[&str]| -> Result<Vec<&TensorInfo>, String> {
-        if outputs.len() != names.len() {
-            return Err(format!("{format} expects outputs {names:?}; {}", found()));
-        }
-        // Ultralytics names its outputs output0/output1; other names are accepted in order only
-        // for semantic models, whose output name no exporter fixes.
-        names
-            .iter()
-            .zip(outputs)
-            .map(|(n, t)| {
-                if *n == "*" || t.name == *n {
-                    Ok(t)
-                } else {
-                    Err(format!("{format} expects outputs {names:?}; {}", found()))
-                }
-            })
-            .collect()
-    };
-    let rank = |t: &TensorInfo, r: usize, what: &str| -> Result<(), String> {
-        if t.shape.len() != r || t.dtype != ElementType::F32 && t.dtype != ElementType::I64 {
-            Err(format!("{format} expects {what}; {}", found()))
-        } else {
-            Ok(())
-        }
-    };
+    let io = GraphIo { format, inputs, outputs };
+    let mut facts = io.check_image_input()?;
     match format {
         ModelFormat::Yolov8 | ModelFormat::Yolov8Seg | ModelFormat::Yolov8Pose => {
-            let outs = if format == ModelFormat::Yolov8Seg {
-                want(&["output0", "output1"])?
-            } else {
-                want(&["output0"])?
-            };
-            let out0 = outs[0];
-            rank(out0, 3, "output0 float32[B,C,N]")?;
-            let channels = out0.shape[1];
-            match (format, channels) {
-                (ModelFormat::Yolov8, Some(c)) if c > 4 => facts.num_classes = Some(c - 4),
-                (ModelFormat::Yolov8Seg, Some(c)) if c > 36 => facts.num_classes = Some(c - 36),
-                (ModelFormat::Yolov8Pose, Some(c)) => {
-                    let k = num_keypoints.ok_or_else(|| {
-                        format!(
-                            "{format} needs the keypoint count (kpt_shape metadata or manifest keypoints)"
-                        )
-                    })?;
-                    if c <= 4 + 3 * k {
-                        return Err(format!(
-                            "{format} with {k} keypoints expects output0 channels 4+nc+{}; {}",
-                            3 * k,
-                            found()
-                        ));
-                    }
-                    facts.num_classes = Some(c - 4 - 3 * k);
-                    facts.num_keypoints = Some(k);
-                }
-                (_, None) => {}
-                _ => {
-                    return Err(format!(
-                        "{format} expects output0 channels 4+nc{}; {}",
-                        if format == ModelFormat::Yolov8Seg { "+32" } else { "" },
-                        found()
-                    ));
-                }
-            }
-            if format == ModelFormat::Yolov8Seg {
-                let protos = outs[1];
-                rank(protos, 4, "output1 protos float32[B,32,H/4,W/4]")?;
-                if protos.shape[1].is_some_and(|c| c != 32) {
-                    return Err(format!("{format} expects 32 prototype masks; {}", found()));
-                }
-            }
+            io.check_yolov8(num_keypoints, &mut facts)?
         }
         ModelFormat::Yolov5 => {
-            let out0 = want(&["output0"])?[0];
-            rank(out0, 3, "output0 float32[B,N,5+nc]")?;
+            let out0 = io.want(&["output0"])?[0];
+            io.rank(out0, 3, "output0 float32[B,N,5+nc]")?;
             match out0.shape[2] {
                 Some(c) if c > 5 => facts.num_classes = Some(c - 5),
                 None => {}
-                _ => return Err(format!("{format} expects output0 [B,N,5+nc]; {}", found())),
+                _ => return Err(io.expected("output0 [B,N,5+nc]")),
             }
         }
         ModelFormat::YoloEnd2end => {
-            let out0 = want(&["output0"])?[0];
-            rank(out0, 3, "output0 float32[B,300,6]")?;
+            let out0 = io.want(&["output0"])?[0];
+            io.rank(out0, 3, "output0 float32[B,300,6]")?;
             if out0.shape[2] != Some(6) {
-                return Err(format!("{format} expects output0 [B,300,6]; {}", found()));
+                return Err(io.expected("output0 [B,300,6]"));
             }
         }
         ModelFormat::Rtmdet => {
-            let outs = want(&["dets", "labels"])?;
-            rank(outs[0], 3, "dets float32[B,N,5]")?;
+            let outs = io.want(&["dets", "labels"])?;
+            io.rank(outs[0], 3, "dets float32[B,N,5]")?;
             if outs[0].shape[2] != Some(5) || outs[0].dtype != ElementType::F32 {
-                return Err(format!("{format} expects dets float32[B,N,5]; {}", found()));
+                return Err(io.expected("dets float32[B,N,5]"));
             }
             if outs[1].shape.len() != 2 || !matches!(outs[1].dtype, ElementType::I64 | ElementType::I32) {
-                return Err(format!("{format} expects labels int64[B,N]; {}", found()));
+                return Err(io.expected("labels int64[B,N]"));
             }
         }
-        ModelFormat::Simcc => {
-            let outs = want(&["simcc_x", "simcc_y"])?;
-            rank(outs[0], 3, "simcc_x float32[B,K,W*2]")?;
-            rank(outs[1], 3, "simcc_y float32[B,K,H*2]")?;
-            if outs[0].shape[1] != outs[1].shape[1] {
-                return Err(format!("{format} expects the same K in simcc_x and simcc_y; {}", found()));
-            }
-            facts.num_keypoints = outs[0].shape[1];
-            for (bins, size, axis) in
-                [(outs[0].shape[2], facts.input_w, "W"), (outs[1].shape[2], facts.input_h, "H")]
-            {
-                if let (Some(b), Some(s)) = (bins, size)
-                    && b < s
-                {
-                    return Err(format!("{format} expects at least {axis} bins per axis; {}", found()));
-                }
-            }
-        }
+        ModelFormat::Simcc => io.check_simcc(&mut facts)?,
         ModelFormat::Semantic => {
-            let out = want(&["*"])?[0];
-            rank(out, 4, "logits float32[B,C,h,w]")?;
+            let out = io.want(&["*"])?[0];
+            io.rank(out, 4, "logits float32[B,C,h,w]")?;
             if out.dtype != ElementType::F32 {
-                return Err(format!("{format} expects float32 logits; {}", found()));
+                return Err(io.expected("float32 logits"));
             }
             facts.num_classes = out.shape[1];
         }
         ModelFormat::LinearSvm => return Err(format!("{format} is a weights file, not a graph")),
     }
     Ok(facts)
+}
+
+/// A graph's I/O under check against one format; every refusal names the format and lists
+/// what the graph has.
+struct GraphIo<'a> {
+    format: ModelFormat,
+    inputs: &'a [TensorInfo],
+    outputs: &'a [TensorInfo],
+}
+
+impl GraphIo<'_> {
+    /// "`format` expects `what`; found inputs […], outputs […]".
+    fn expected(&self, what: &str) -> String {
+        let describe = |ts: &[TensorInfo]| ts.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(", ");
+        format!(
+            "{} expects {what}; found inputs [{}], outputs [{}]",
+            self.format,
+            describe(self.inputs),
+            describe(self.outputs)
+        )
+    }
+
+    /// The one image input, float32[B,3,H,W], under the name the format's exporters give it.
+    fn check_image_input(&self) -> Result<ContractFacts, String> {
+        let image = match self.inputs {
+            [only] => only,
+            _ => return Err(self.expected("exactly one image input")),
+        };
+        let input_name = match self.format {
+            ModelFormat::Rtmdet | ModelFormat::Simcc => "input",
+            ModelFormat::Semantic => image.name.as_str(),
+            _ => "images",
+        };
+        if image.name != input_name || image.dtype != ElementType::F32 || image.shape.len() != 4 {
+            return Err(self.expected(&format!("input '{input_name}' float32[B,3,H,W]")));
+        }
+        if image.shape[1].is_some_and(|c| c != 3) {
+            return Err(self.expected("3 input channels"));
+        }
+        Ok(ContractFacts {
+            input_h: image.shape[2],
+            input_w: image.shape[3],
+            dynamic_batch: image.shape[0].is_none(),
+            ..Default::default()
+        })
+    }
+
+    /// The outputs, in order, by name. Ultralytics names its outputs output0/output1; `*`
+    /// accepts any name (semantic models, whose output name no exporter fixes).
+    fn want(&self, names: &[&str]) -> Result<Vec<&TensorInfo>, String> {
+        let refused = || self.expected(&format!("outputs {names:?}"));
+        if self.outputs.len() != names.len() {
+            return Err(refused());
+        }
+        names
+            .iter()
+            .zip(self.outputs)
+            .map(|(n, t)| if *n == "*" || t.name == *n { Ok(t) } else { Err(refused()) })
+            .collect()
+    }
+
+    /// `t` has rank `r` and a numeric (float32 or int64) type.
+    fn rank(&self, t: &TensorInfo, r: usize, what: &str) -> Result<(), String> {
+        if t.shape.len() != r || t.dtype != ElementType::F32 && t.dtype != ElementType::I64 {
+            Err(self.expected(what))
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Ultralytics v8 heads: `output0` [B, 4+nc(+32 | +3K), N], and for `-seg` the prototypes.
+    fn check_yolov8(&self, num_keypoints: Option<usize>, facts: &mut ContractFacts) -> Result<(), String> {
+        let format = self.format;
+        let seg = format == ModelFormat::Yolov8Seg;
+        let outs = if seg { self.want(&["output0", "output1"])? } else { self.want(&["output0"])? };
+        let out0 = outs[0];
+        self.rank(out0, 3, "output0 float32[B,C,N]")?;
+        match (format, out0.shape[1]) {
+            (ModelFormat::Yolov8, Some(c)) if c > 4 => facts.num_classes = Some(c - 4),
+            (ModelFormat::Yolov8Seg, Some(c)) if c > 36 => facts.num_classes = Some(c - 36),
+            (ModelFormat::Yolov8Pose, Some(c)) => {
+                let k = num_keypoints.ok_or_else(|| {
+                    format!("{format} needs the keypoint count (kpt_shape metadata or manifest keypoints)")
+                })?;
+                if c <= 4 + 3 * k {
+                    return Err(self.expected(&format!("output0 channels 4+nc+{} ({k} keypoints)", 3 * k)));
+                }
+                facts.num_classes = Some(c - 4 - 3 * k);
+                facts.num_keypoints = Some(k);
+            }
+            (_, None) => {}
+            _ => return Err(self.expected(&format!("output0 channels 4+nc{}", if seg { "+32" } else { "" }))),
+        }
+        if seg {
+            let protos = outs[1];
+            self.rank(protos, 4, "output1 protos float32[B,32,H/4,W/4]")?;
+            if protos.shape[1].is_some_and(|c| c != 32) {
+                return Err(self.expected("32 prototype masks"));
+            }
+        }
+        Ok(())
+    }
+
+    /// SimCC: `simcc_x` [B,K,W·r] and `simcc_y` [B,K,H·r], the same K, at least a bin a pixel.
+    fn check_simcc(&self, facts: &mut ContractFacts) -> Result<(), String> {
+        let outs = self.want(&["simcc_x", "simcc_y"])?;
+        self.rank(outs[0], 3, "simcc_x float32[B,K,W*2]")?;
+        self.rank(outs[1], 3, "simcc_y float32[B,K,H*2]")?;
+        if outs[0].shape[1] != outs[1].shape[1] {
+            return Err(self.expected("the same K in simcc_x and simcc_y"));
+        }
+        facts.num_keypoints = outs[0].shape[1];
+        for (bins, size, axis) in
+            [(outs[0].shape[2], facts.input_w, "W"), (outs[1].shape[2], facts.input_h, "H")]
+        {
+            if let (Some(b), Some(s)) = (bins, size)
+                && b < s
+            {
+                return Err(self.expected(&format!("at least {axis} bins per axis")));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Ultralytics metadata as it appears in `metadata_props` (values parsed from Python literals).

@@ -106,3 +106,22 @@ pub fn planted_simcc(inputs: &NamedTensors) -> Result<NamedTensors, EngineError>
         ("simcc_y".to_string(), crate::engine::Tensor::F32(y.into_dyn())),
     ])
 }
+
+/// The 640×480 camera of the pipeline tests: f = 600 px, principal point at the centre.
+pub fn test_camera() -> crate::camera::CameraIntrinsics {
+    crate::camera::CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: 0.001 }
+}
+
+/// A black 640×480 RGB-D frame of [`test_camera`] whose depth is the plane
+/// `z = 0.5 + 0.0005·(v − 240)` metres (nearer at the top).
+pub fn tilted_plane_frame() -> crate::frame::Frame {
+    let (w, h) = (640, 480);
+    let depth: Vec<f32> =
+        (0..h).flat_map(|v| (0..w).map(move |_| 0.5 + 0.0005 * (v as f32 - 240.0))).collect();
+    crate::frame::Frame::rgbd(
+        image::RgbImage::new(w as u32, h as u32),
+        crate::depth::DepthImage::from_metres(w, h, depth).expect("size"),
+        test_camera(),
+    )
+    .expect("frame")
+}

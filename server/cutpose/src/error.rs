@@ -71,7 +71,9 @@ impl From<PipelineError> for ServiceError {
         match e {
             PipelineError::Engine(e) => e.into(),
             PipelineError::BadFrame(m) => ServiceError::Invalid(m),
-            PipelineError::Decode(_) | PipelineError::Config(_) => ServiceError::Internal(e.to_string()),
+            PipelineError::Decode(_) | PipelineError::Models(_) | PipelineError::Internal(_) => {
+                ServiceError::Internal(e.to_string())
+            }
         }
     }
 }

@@ -15,7 +15,7 @@ use super::fruit::{
     ribbons_from_regions,
 };
 use super::register::GrayF32;
-use crate::decode::{Object, argmax_labels};
+use crate::decode::{DecodeError, Object, argmax_labels};
 use crate::engine::{Engine, Tensor};
 use crate::formats::{ModelFormat, ModelSpec};
 use crate::frame::Frame;
@@ -125,27 +125,31 @@ fn run_semantic(
             }
             Array4::from_shape_vec((group.len(), 3, in_h, in_w), data)
         });
-        let input = input.map_err(|e| PipelineError::Config(e.to_string()))?;
+        let input = input.map_err(|e| PipelineError::Internal(e.to_string()))?;
         let outputs = timings.time(&format!("infer:{}", spec.name), || {
             engine.run(&spec.name, vec![("input".to_string(), Tensor::F32(input.into_dyn()))])
         })?;
         let logits = outputs
             .iter()
             .find_map(|(_, t)| t.as_f32().and_then(|a| a.view().into_dimensionality::<Ix4>().ok()))
-            .ok_or_else(|| PipelineError::Config(format!("{}: no float32 [B,C,h,w] output", spec.name)))?;
+            .ok_or_else(|| DecodeError {
+                format: spec.format,
+                reason: format!("{}: no float32 [B,C,h,w] output", spec.name),
+            })?;
         let (b, c, lh, lw) = logits.dim();
         if b != group.len()
             || lh == 0
             || lw == 0
             || (!spec.class_names.is_empty() && c != spec.class_names.len())
         {
-            return Err(PipelineError::Config(format!(
+            let reason = format!(
                 "{}: logits {:?} for a batch of {} and {} classes",
                 spec.name,
                 logits.shape(),
                 group.len(),
                 spec.class_names.len()
-            )));
+            );
+            return Err(PipelineError::Decode(DecodeError { format: spec.format, reason }));
         }
         timings.time("postprocess", || {
             for (i, (img, p)) in group.iter().zip(&placements).enumerate() {
@@ -219,7 +223,7 @@ fn run_model(
     match spec.format {
         ModelFormat::Semantic => run_semantic(images, spec, engine, timings),
         ModelFormat::Simcc => {
-            Err(PipelineError::Config(format!("{}: a keypoint model cannot find fruit", spec.name)))
+            Err(PipelineError::Models(format!("{}: a keypoint model cannot find fruit", spec.name)))
         }
         _ => run_detector(images, spec, engine, timings),
     }

@@ -11,7 +11,7 @@ use crate::apple::{
     AppleParams, FruitModel, Obstacle, ObstacleLabels, fruit_with_base, model_fruit_split, obstacle_boxes,
 };
 use crate::boxes::{BBox, NmsParams};
-use crate::decode::Object;
+use crate::decode::{DecodeError, Object};
 use crate::depth::DepthImage;
 use crate::engine::Engine;
 use crate::formats::{ModelFormat, ModelSpec};
@@ -43,7 +43,7 @@ impl AppleClasses {
     /// refused with a message naming the model and its classes (at load and per request).
     pub fn from_spec(seg: &ModelSpec) -> Result<Self, PipelineError> {
         if seg.format != ModelFormat::Semantic {
-            return Err(PipelineError::Config(format!(
+            return Err(PipelineError::Models(format!(
                 "apple segmenter '{}' has format '{}', expected 'semantic'",
                 seg.name, seg.format
             )));
@@ -55,7 +55,7 @@ impl AppleClasses {
                 .and_then(|i| u8::try_from(i).ok())
         };
         let branch = find(&["branch"]).ok_or_else(|| {
-            PipelineError::Config(format!(
+            PipelineError::Models(format!(
                 "apple segmenter '{}' has no class named 'branch' (classes: {:?})",
                 seg.name, seg.class_names
             ))
@@ -239,9 +239,10 @@ fn segment_frame(
     let total_ms = start.elapsed().as_secs_f64() * 1e3;
     timings.add(&format!("infer:{}", seg.name), engine_s * 1e3);
     timings.add("postprocess", (total_ms - engine_s * 1e3).max(0.0));
-    let map = maps
-        .first()
-        .ok_or_else(|| PipelineError::Config(format!("segmenter '{}' returned no map", seg.name)))?;
+    let map = maps.first().ok_or_else(|| DecodeError {
+        format: seg.format,
+        reason: format!("segmenter '{}' returned no map", seg.name),
+    })?;
     let rect = roi.clip(frame.width(), frame.height());
     Ok(map.to_image(&roi, &rect).into_raw())
 }

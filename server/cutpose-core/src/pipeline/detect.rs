@@ -87,7 +87,7 @@ pub fn detect_batch(
             }
             Array4::from_shape_vec((group.len(), 3, in_h, in_w), data).map(|a| a.into_dyn())
         });
-        let input = input.map_err(|e| PipelineError::Config(e.to_string()))?;
+        let input = input.map_err(|e| PipelineError::Internal(e.to_string()))?;
         let stage = format!("infer:{}", spec.name);
         let outputs = timings.time(&stage, || {
             engine.run(&spec.name, vec![(input_name(spec).to_string(), Tensor::F32(input))])

@@ -198,30 +198,10 @@ pub fn run_tomato_given(
 
 #[cfg(test)]
 mod tests {
-    use image::RgbImage;
-
     use super::*;
-    use crate::camera::CameraIntrinsics;
-    use crate::depth::DepthImage;
     use crate::fusion::DepthFusion;
     use crate::pose::CutPose;
-
-    fn camera() -> CameraIntrinsics {
-        CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: 0.001 }
-    }
-
-    /// Depth plane `z = 0.5 + 0.0005·(v − 240)` metres.
-    fn frame() -> Frame {
-        let (w, h) = (640, 480);
-        let depth: Vec<f32> =
-            (0..h).flat_map(|v| (0..w).map(move |_| 0.5 + 0.0005 * (v as f32 - 240.0))).collect();
-        Frame::rgbd(
-            RgbImage::new(w as u32, h as u32),
-            DepthImage::from_metres(w, h, depth).expect("size"),
-            camera(),
-        )
-        .expect("frame")
-    }
+    use crate::testing::{test_camera, tilted_plane_frame};
 
     fn target() -> GivenTarget {
         GivenTarget {
@@ -244,13 +224,13 @@ mod tests {
         let mut params = TomatoParams::given(0.3);
         params.depth_fusion = DepthFusion::Sample;
         let mut timings = Timings::default();
-        let out = run_tomato_given(&frame(), &[target()], &params, &mut timings).expect("runs");
+        let out = run_tomato_given(&tilted_plane_frame(), &[target()], &params, &mut timings).expect("runs");
         let t = &out[0];
         assert_eq!((t.class.as_str(), t.bbox, t.score), ("tomato", [260.0, 100.0, 380.0, 340.0], 0.9));
         assert_eq!(t.keypoints.iter().map(|k| k.name.as_str()).collect::<Vec<_>>(), KEYPOINT_ROLES);
         // On the plane the 5×5 median is the centre pixel's depth.
         let z = |v: f64| 0.5 + 0.0005 * (v.round() - 240.0);
-        let cam = camera();
+        let cam = test_camera();
         let pa = cam.deproject(320.0, 150.5, z(150.5));
         let pc = cam.deproject(316.0, 180.0, z(180.0));
         let want = CutPose::from_pedicel(&pa, &pc, crate::pose::PoseMethod::KeypointsFit).expect("pose");
@@ -289,7 +269,12 @@ mod tests {
         let many = vec![target(); MAX_GIVEN_TARGETS + 1];
         assert_eq!(check_given(&many, 640, 480), Err(GivenTargetError::TooMany(MAX_GIVEN_TARGETS + 1)));
         assert!(check_given(&many[1..], 640, 480).is_ok());
-        let err = run_tomato_given(&frame(), &many, &TomatoParams::given(0.3), &mut Timings::default());
+        let err = run_tomato_given(
+            &tilted_plane_frame(),
+            &many,
+            &TomatoParams::given(0.3),
+            &mut Timings::default(),
+        );
         assert!(matches!(err, Err(PipelineError::BadFrame(m)) if m.contains("at most 256")));
     }
 
@@ -299,8 +284,9 @@ mod tests {
             [316, 180, 0.9], [318, 250, 0.9]], "sigma_px": [[1, 1], [2, 1.5], [2, 2], [3, 3]]}"#;
         let t: GivenTarget = serde_json::from_str(json).expect("parses");
         assert_eq!((t.class.as_str(), t.class_id, t.score), ("tomato", 0, 1.0));
-        let out = run_tomato_given(&frame(), &[t], &TomatoParams::given(0.3), &mut Timings::default())
-            .expect("runs");
+        let out =
+            run_tomato_given(&tilted_plane_frame(), &[t], &TomatoParams::given(0.3), &mut Timings::default())
+                .expect("runs");
         assert_eq!(out[0].keypoints[1].sigma_px, Some([2.0, 1.5]));
         assert!(
             serde_json::from_str::<GivenTarget>(r#"{"bbox": [0, 0, 1, 1], "keypoints": [], "kp": 1}"#)

@@ -5,8 +5,9 @@ use nalgebra::Isometry3;
 
 use super::{DetectorRun, PipelineError, Timings, detect_batch};
 use crate::boxes::NmsParams;
+use crate::decode::DecodeError;
 use crate::engine::Engine;
-use crate::formats::ModelSpec;
+use crate::formats::{ModelFormat, ModelSpec};
 use crate::frame::Frame;
 use crate::grape::{GrapeConfig, GrapeError, grape_cut_points};
 use crate::target::Target;
@@ -24,7 +25,12 @@ impl From<GrapeError> for PipelineError {
     fn from(e: GrapeError) -> Self {
         match e {
             GrapeError::Engine(e) => PipelineError::Engine(e),
-            other => PipelineError::Config(other.to_string()),
+            GrapeError::MissingClass { .. } => PipelineError::Models(e.to_string()),
+            GrapeError::BadOutput { .. } => {
+                PipelineError::Decode(DecodeError { format: ModelFormat::Semantic, reason: e.to_string() })
+            }
+            // Checked where the configuration is built (`GrapeConfig::new`).
+            GrapeError::InvalidParams(_) => PipelineError::Internal(e.to_string()),
         }
     }
 }

@@ -19,8 +19,8 @@ pub use models::{ModelChoice, PipelineKind, PipelineModels, ResolveError, Slot, 
 use crate::decode::DecodeError;
 use crate::engine::EngineError;
 
-/// Elapsed time per stage, in the order the stages ran; the same name may repeat (it is
-/// then summed by [`Timings::total_of`]).
+/// Elapsed time per stage, in the order the stages first ran; a stage timed again adds to its
+/// entry ([`Timings::add`]), so each name appears once.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Timings {
     /// `(stage, milliseconds)`: `preprocess`, `infer:<model>`, `postprocess`, `fusion`, …
@@ -67,9 +67,15 @@ pub enum PipelineError {
     /// A model's output broke its contract.
     #[error(transparent)]
     Decode(#[from] DecodeError),
-    /// The models given don't make this pipeline (e.g. a keypoint model with 2 keypoints).
-    #[error("pipeline misconfigured: {0}")]
-    Config(String),
+    /// The models given don't make this pipeline (e.g. a keypoint model with 2 keypoints, an
+    /// apple segmenter without a `branch` class). The resolver and the loader refuse such
+    /// repositories before any request, so a request that meets this is a bug of the caller.
+    #[error("models do not make this pipeline: {0}")]
+    Models(String),
+    /// A broken invariant of the pipeline itself (an input tensor of the wrong size): a bug,
+    /// never the client's or the model's doing.
+    #[error("internal error: {0}")]
+    Internal(String),
     /// The frame can't be processed (e.g. an empty image).
     #[error("{0}")]
     BadFrame(String),

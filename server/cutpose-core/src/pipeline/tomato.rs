@@ -12,7 +12,7 @@ use ndarray::Array4;
 use super::detect::input_name;
 use super::{DetectorRun, PipelineError, Timings, detect_batch};
 use crate::boxes::NmsParams;
-use crate::decode::{Object, SimccKeypoint, decode_simcc};
+use crate::decode::{DecodeError, Object, SimccKeypoint, decode_simcc};
 use crate::engine::{Engine, Tensor};
 use crate::formats::{ModelFormat, ModelSpec, Preprocessing};
 use crate::frame::Frame;
@@ -107,7 +107,7 @@ fn role_indices(
         return Ok(idx);
     }
     if count < 4 {
-        return Err(PipelineError::Config(format!(
+        return Err(PipelineError::Models(format!(
             "the tomato pipeline needs 4 keypoints (branch point, abscission, calyx, fruit centre), the model has {count}"
         )));
     }
@@ -144,7 +144,7 @@ pub fn run_tomato_batch(
     let det_spec = models.detector;
     let pose_from_detector = models.keypoints.is_none();
     if pose_from_detector && det_spec.format != ModelFormat::Yolov8Pose {
-        return Err(PipelineError::Config(format!(
+        return Err(PipelineError::Models(format!(
             "detector '{}' ({}) has no keypoints and no keypoint model is configured",
             det_spec.name, det_spec.format
         )));
@@ -249,19 +249,22 @@ fn run_keypoints(
             });
             Array4::from_shape_vec((group.len(), 3, in_h, in_w), data).map(|a| a.into_dyn())
         });
-        let input = input.map_err(|e| PipelineError::Config(e.to_string()))?;
+        let input = input.map_err(|e| PipelineError::Internal(e.to_string()))?;
         let stage = format!("infer:{}", spec.name);
         let outputs = timings.time(&stage, || {
             engine.run(&spec.name, vec![(input_name(spec).to_string(), Tensor::F32(input))])
         })?;
         let decoded = timings.time("postprocess", || decode_simcc(&outputs, spec.simcc_split_ratio))?;
         if decoded.len() != group.len() {
-            return Err(PipelineError::Config(format!(
-                "keypoint model '{}' returned {} crops for {}",
-                spec.name,
-                decoded.len(),
-                group.len()
-            )));
+            return Err(PipelineError::Decode(DecodeError {
+                format: spec.format,
+                reason: format!(
+                    "keypoint model '{}' returned {} crops for {}",
+                    spec.name,
+                    decoded.len(),
+                    group.len()
+                ),
+            }));
         }
         for ((_, crop), kps) in group.iter().zip(decoded) {
             flat.push(
@@ -441,27 +444,11 @@ mod tests {
     use ndarray::Array3;
 
     use super::*;
-    use crate::camera::CameraIntrinsics;
     use crate::depth::DepthImage;
     use crate::formats::ModelRole;
-    use crate::testing::{FakeEngine, planted_detector, planted_simcc, spec};
-
-    fn camera() -> CameraIntrinsics {
-        CameraIntrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0, depth_scale: 0.001 }
-    }
-
-    /// Depth plane `z = 0.5 + 0.0005·(v − 240)` metres: nearer at the top.
-    fn frame() -> Frame {
-        let (w, h) = (640, 480);
-        let depth: Vec<f32> =
-            (0..h).flat_map(|v| (0..w).map(move |_| 0.5 + 0.0005 * (v as f32 - 240.0))).collect();
-        Frame::rgbd(
-            RgbImage::new(w as u32, h as u32),
-            DepthImage::from_metres(w, h, depth).expect("size"),
-            camera(),
-        )
-        .expect("frame")
-    }
+    use crate::testing::{
+        FakeEngine, planted_detector, planted_simcc, spec, test_camera, tilted_plane_frame,
+    };
 
     #[test]
     fn known_answer_cut_pose_from_fake_models() {
@@ -474,7 +461,7 @@ mod tests {
         let mut params = TomatoParams::for_models(&models);
         params.depth_fusion = DepthFusion::Sample;
         let mut t = Timings::default();
-        let targets = run_tomato(&frame(), &models, &params, &engine, &mut t).expect("runs");
+        let targets = run_tomato(&tilted_plane_frame(), &models, &params, &engine, &mut t).expect("runs");
         assert_eq!(targets.len(), 1);
         let target = &targets[0];
         assert_eq!(target.bbox, [260.0, 100.0, 380.0, 340.0]);
@@ -486,7 +473,7 @@ mod tests {
         // The analytic pose: the keypoints deprojected on the plane (the median of a linear
         // ramp over a symmetric window is its centre value; depth samples sit on whole pixels).
         let z = |v: f64| 0.5 + 0.0005 * (v.round() - 240.0);
-        let cam = camera();
+        let cam = test_camera();
         let pa = cam.deproject(a[0], a[1], z(a[1]));
         let pc = cam.deproject(c[0], c[1], z(c[1]));
         let want = CutPose::from_pedicel(&pa, &pc, crate::pose::PoseMethod::KeypointsFit).expect("pose");
@@ -509,7 +496,7 @@ mod tests {
         let engine = FakeEngine::new().with_model("det", planted_detector).with_model("kp", planted_simcc);
         let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
         let params = TomatoParams::for_models(&models);
-        let f = frame();
+        let f = tilted_plane_frame();
         let frames = [&f, &f, &f];
         let out =
             run_tomato_batch(&frames, &models, &params, &engine, &mut Timings::default()).expect("runs");
@@ -525,13 +512,14 @@ mod tests {
         let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
         let mut params = TomatoParams::for_models(&models);
         params.keypoint_threshold = 0.95;
-        let targets = run_tomato(&frame(), &models, &params, &engine, &mut Timings::default()).expect("runs");
+        let targets = run_tomato(&tilted_plane_frame(), &models, &params, &engine, &mut Timings::default())
+            .expect("runs");
         assert!(targets[0].cut_pose.is_none());
         assert!(targets[0].reason.as_deref().is_some_and(|r| r.contains("under threshold")));
 
         params.keypoint_threshold = 0.3;
         let zeros = DepthImage::from_metres(640, 480, vec![0.0; 640 * 480]).expect("size");
-        let f = Frame::rgbd(RgbImage::new(640, 480), zeros, camera()).expect("frame");
+        let f = Frame::rgbd(RgbImage::new(640, 480), zeros, test_camera()).expect("frame");
         let targets = run_tomato(&f, &models, &params, &engine, &mut Timings::default()).expect("runs");
         assert!(targets[0].reason.as_deref().is_some_and(|r| r.contains("no valid depth")));
         let json = serde_json::to_string(&targets).expect("serialises");
@@ -556,7 +544,8 @@ mod tests {
         });
         let models = TomatoModels { detector: &det, keypoints: None };
         let params = TomatoParams::for_models(&models);
-        let targets = run_tomato(&frame(), &models, &params, &engine, &mut Timings::default()).expect("runs");
+        let targets = run_tomato(&tilted_plane_frame(), &models, &params, &engine, &mut Timings::default())
+            .expect("runs");
         assert_eq!(targets[0].keypoints[1].uv, [320.0, 140.0]);
         assert!(targets[0].cut_pose.is_some(), "{:?}", targets[0].reason);
     }

@@ -14,6 +14,7 @@ mod cut_poses;
 mod health;
 pub mod kserve;
 pub mod listener;
+mod metrics;
 mod models;
 pub mod openapi;
 
@@ -38,7 +39,7 @@ fn routes() -> Vec<(&'static str, MethodRouter<Service>)> {
         ("/v1/models", get(models::list)),
         ("/health/live", get(health::live)),
         ("/health/ready", get(health::ready)),
-        ("/metrics", get(models::metrics)),
+        ("/metrics", get(metrics::metrics)),
         ("/openapi.json", get(openapi::document)),
         ("/v2", get(kserve::server_metadata)),
         ("/v2/health/live", get(kserve::live)),

@@ -1,9 +1,7 @@
-//! Model listing and Prometheus exposition.
+//! Model listing.
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::header;
-use axum::response::IntoResponse;
 
 use super::HttpError;
 use crate::service::Service;
@@ -14,11 +12,4 @@ use crate::service::Service;
     (status = 503, description = "Models still loading", body = super::ErrorBody, headers(("retry-after" = String)))))]
 pub async fn list(State(service): State<Service>) -> Result<Json<serde_json::Value>, HttpError> {
     Ok(Json(service.catalog()?.listing.clone()))
-}
-
-/// `GET /metrics`: Prometheus text format.
-#[utoipa::path(get, path = "/metrics", operation_id = "metrics", tag = "metrics", responses(
-    (status = 200, description = "Prometheus text exposition format 0.0.4", body = String, content_type = "text/plain")))]
-pub async fn metrics(State(service): State<Service>) -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], service.metrics().render())
 }

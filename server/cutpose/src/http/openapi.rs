@@ -14,7 +14,7 @@ use utoipa::OpenApi;
 use utoipa::openapi::path::{Parameter, ParameterIn};
 use utoipa::openapi::{ObjectBuilder, Required, Type};
 
-use super::{cut_poses, health, kserve, models};
+use super::{cut_poses, health, kserve, metrics, models};
 use crate::service::RequestOptions;
 
 /// The parts of `POST /v1/cut-poses` (`multipart/form-data`).
@@ -66,7 +66,7 @@ pub struct ModelListing {
         models::list,
         health::live,
         health::ready,
-        models::metrics,
+        metrics::metrics,
         document,
         kserve::server_metadata,
         kserve::live,
