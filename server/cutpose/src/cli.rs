@@ -32,8 +32,9 @@ pub enum Command {
     Score(ScoreCommand),
     /// Train P4's colour classifier (linear SVM) from labelled samples.
     TrainSvm(crate::train_svm::TrainSvmArgs),
-    /// Phenotype a greenhouse row (pipeline P5): fruit, trusses, plots from a row's images.
-    Phenotype(PhenotypeArgs),
+    /// Phenotype a greenhouse row (pipeline P5): fruit, trusses, plots from a row's images;
+    /// `--rows` a folder of rows, `--shard I/N` a share of them, `phenotype merge` joins shards.
+    Phenotype(PhenotypeCommand),
     /// Inspect a model repository.
     Models {
         /// list | check
@@ -219,28 +220,70 @@ pub struct ScoreArgs {
     pub sync_tolerance_ms: f64,
     /// Score only shard I of N (`0/3`, `1/3`, `2/3`): the frames whose key's FNV-1a hash is
     /// I mod N. Each shard gets its own --out; `score merge` joins them.
-    #[arg(long, env = "CUTPOSE_SHARD", value_parser = str::parse::<crate::score::shard::Shard>)]
-    pub shard: Option<crate::score::shard::Shard>,
+    #[arg(long, env = "CUTPOSE_SHARD", value_parser = str::parse::<crate::shard::Shard>)]
+    pub shard: Option<crate::shard::Shard>,
     /// Engine settings.
     #[command(flatten)]
     pub engine: EngineArgs,
 }
 
+/// `cutpose phenotype …` (a run) or `cutpose phenotype merge …`.
+#[derive(Debug, Clone, Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct PhenotypeCommand {
+    /// `merge`; without it, a run.
+    #[command(subcommand)]
+    pub action: Option<PhenotypeAction>,
+    /// The run.
+    #[command(flatten)]
+    pub run: PhenotypeArgs,
+}
+
+/// What `cutpose phenotype` does besides phenotyping.
+#[derive(Debug, Clone, Subcommand)]
+pub enum PhenotypeAction {
+    /// Merge the output folders of `phenotype --rows --shard 0/N … N-1/N` into one, as an
+    /// unsharded run.
+    Merge(PhenotypeMergeArgs),
+}
+
+/// `cutpose phenotype merge`.
+#[derive(Debug, Clone, Args)]
+pub struct PhenotypeMergeArgs {
+    /// The shards' output folders, one for each of 0..N.
+    #[arg(required = true, num_args = 1..)]
+    pub shards: Vec<PathBuf>,
+    /// Output folder of the merged run.
+    #[arg(long, env = "CUTPOSE_OUT")]
+    pub out: PathBuf,
+}
+
 /// `cutpose phenotype`.
 #[derive(Debug, Clone, Args)]
 pub struct PhenotypeArgs {
-    /// The row's folder: RGB images named by --pattern, `<stem>_depth.png` beside each.
-    pub rowdir: PathBuf,
-    /// Output folder (re-running with the same folder resumes).
+    /// The row's folder: RGB images named by --pattern, `<stem>_depth.png` beside each; with
+    /// `--rows`, a folder of such row folders (required unless the command is `merge`).
+    pub rowdir: Option<PathBuf>,
+    /// Output folder (re-running with the same folder resumes); with `--rows`, each row's
+    /// outputs go to OUT/<row>/ and the summary over the rows to OUT/.
     #[arg(long, env = "CUTPOSE_OUT", default_value = "runs/phenotype")]
     pub out: PathBuf,
     /// Model repository folder (with a [pipelines.phenotype] table).
     #[arg(long, env = "CUTPOSE_MODELS", default_value = "models")]
     pub models: PathBuf,
-    /// The same row after harvest: trusses missing there are harvested.
+    /// ROWDIR is a folder of rows: each subfolder is one row, keyed by its name.
+    #[arg(long)]
+    pub rows: bool,
+    /// With `--rows`: phenotype only shard I of N (`0/3`, `1/3`, `2/3`), the rows whose
+    /// name's FNV-1a hash is I mod N. Each shard gets its own --out; `phenotype merge` joins them.
+    #[arg(long, env = "CUTPOSE_SHARD", value_parser = str::parse::<crate::shard::Shard>, requires = "rows")]
+    pub shard: Option<crate::shard::Shard>,
+    /// The same row after harvest: trusses missing there are harvested. With `--rows`, a
+    /// folder of post-harvest rows named as the rows (a row without one has no harvest).
     #[arg(long)]
     pub post: Option<PathBuf>,
-    /// Plot weights, CSV `plot,weight`: Pearson's r against the plot mean radius.
+    /// Plot weights, CSV `plot,weight` (with `--rows`: `row,plot,weight`): Pearson's r
+    /// against the plot mean radius.
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// File-name pattern with {time}, {camera}, {odometer} (mm), {skip}.

@@ -19,6 +19,7 @@
 //! - [`recording`] — MCAP / rosbag2 recordings as frames, and results as Foxglove MCAP.
 //! - [`train_svm`] — `train-svm`: the colour classifier of pipeline P4 from labelled samples.
 //! - [`phenotype`] — `cutpose phenotype`: pipeline P5 over a greenhouse row's images.
+//! - [`shard`] — which shard a frame or a row belongs to (`--shard I/N`), checked by merges.
 
 pub mod admission;
 pub mod budget;
@@ -37,4 +38,5 @@ pub mod recording;
 pub mod score;
 pub mod serve;
 pub mod service;
+pub mod shard;
 pub mod train_svm;

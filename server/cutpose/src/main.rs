@@ -54,7 +54,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Score(cmd) => cutpose::score::dispatch(cmd, cli.ort_lib),
         Command::TrainSvm(args) => cutpose::train_svm::run(&args),
-        Command::Phenotype(args) => cutpose::phenotype::run(args, cli.ort_lib),
+        Command::Phenotype(cmd) => cutpose::phenotype::dispatch(cmd, cli.ort_lib),
         Command::Models { command: ModelsCommand::List { repo, json } } => {
             models_cmd::list(&repo, &plain, json)
         }

@@ -76,18 +76,23 @@ pub fn apply_harvest(pre: &mut RowResult, post: &RowResult, params: &RowParams) 
     HarvestAlignment { by_ribbons, shift_px }
 }
 
-/// Attaches plot weights and correlates them with the plot mean radius (of harvested fruit
-/// when a post-harvest row was given, else of all fruit).
+/// Attaches plot weights and correlates them with the plot mean radius ([`correlate_plots`]).
 pub fn correlate_weights(plots: &mut [PlotStats], weights: &BTreeMap<usize, f64>) -> Option<Correlation> {
-    let (mut x, mut y) = (Vec::new(), Vec::new());
     for p in plots.iter_mut() {
         p.weight = weights.get(&p.plot).copied();
-        let radius =
-            if p.harvested_trusses.is_some() { p.harvested_mean_radius_mm } else { p.mean_radius_mm };
-        if let (Some(r), Some(w)) = (radius, p.weight) {
-            x.push(r);
-            y.push(w);
-        }
     }
+    correlate_plots(plots.iter())
+}
+
+/// The radius a plot's weight is compared with: the mean radius of harvested fruit when a
+/// post-harvest row was given, else of all fruit; `None` without a weight or a radius.
+pub fn radius_and_weight(p: &PlotStats) -> Option<(f64, f64)> {
+    let radius = if p.harvested_trusses.is_some() { p.harvested_mean_radius_mm } else { p.mean_radius_mm };
+    radius.zip(p.weight)
+}
+
+/// Pearson's r between [`radius_and_weight`] over `plots` (of one row or of many).
+pub fn correlate_plots<'a>(plots: impl IntoIterator<Item = &'a PlotStats>) -> Option<Correlation> {
+    let (x, y): (Vec<f64>, Vec<f64>) = plots.into_iter().filter_map(radius_and_weight).unzip();
     pearson(&x, &y)
 }

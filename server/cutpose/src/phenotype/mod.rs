@@ -9,17 +9,23 @@
 //! - [`records`] — the journal lines.
 //! - [`outputs`] — CSV files and `metrics.json`.
 //! - [`draw`] — the row mosaic and the per-plot chart.
+//! - [`field`] — `--rows` (a folder of rows), `--shard I/N`, `phenotype merge`.
+//! - [`summary`] — `rows.csv`, `plots.csv`, `field.json` over the rows of a `--rows` run.
 //!
 //! Under `--out`: `images.jsonl` and `columns.jsonl` (the journals: re-running resumes),
-//! `cache/` (registration images), and with `--post` the same under `post/`.
+//! `cache/` (registration images), and with `--post` the same under `post/`. With `--rows`,
+//! all of that under `OUT/<row>/`.
 
 pub mod analyse;
 pub mod draw;
+pub mod field;
 pub mod outputs;
 pub mod records;
 pub mod rowrun;
 pub mod source;
+pub mod summary;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -33,7 +39,7 @@ use cutpose_core::phenotype::names::FileNamePattern;
 use cutpose_core::pipeline::{ModelChoice, PipelineKind, PipelineModels};
 use cutpose_engine::OrtEngine;
 
-use crate::cli::PhenotypeArgs;
+use crate::cli::{PhenotypeAction, PhenotypeArgs, PhenotypeCommand};
 use crate::score::journal::Journal;
 use outputs::{HarvestSummary, ImageCounts};
 use records::ImageRecord;
@@ -145,13 +151,33 @@ fn config(args: &PhenotypeArgs, slots: &[(u32, f64)]) -> anyhow::Result<(ImagePa
     ))
 }
 
+/// Runs `cutpose phenotype …` or `cutpose phenotype merge …`.
+pub fn dispatch(cmd: PhenotypeCommand, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode> {
+    match cmd.action {
+        Some(PhenotypeAction::Merge(args)) => field::merge(&args),
+        None => run(cmd.run, ort_lib),
+    }
+}
+
+/// The plot weights of `--weights`: of the one row, or of each row (`--rows`).
+enum Weights {
+    Row(BTreeMap<usize, f64>),
+    Field(BTreeMap<String, BTreeMap<usize, f64>>),
+}
+
 /// Runs `cutpose phenotype`.
 pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode> {
-    let started = Instant::now();
+    let since = Instant::now();
+    let dir = args.rowdir.clone().context("phenotype needs a ROWDIR (see `cutpose phenotype --help`)")?;
     let pattern = FileNamePattern::parse(&args.pattern).map_err(|e| anyhow::anyhow!("--pattern: {e}"))?;
     let slots = source::slots(&args.cameras, &args.camera_heights)?;
     let (params, row_config) = config(&args, &slots)?;
-    let weights = args.weights.as_deref().map(outputs::read_weights).transpose()?;
+    let plan = args.rows.then(|| field::plan(&dir, args.shard)).transpose()?;
+    let weights = match (&args.weights, args.rows) {
+        (None, _) => None,
+        (Some(w), false) => Some(Weights::Row(outputs::read_weights(w)?)),
+        (Some(w), true) => Some(Weights::Field(field::read_weights(w)?)),
+    };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     crate::score::fonts::init(args.font.as_deref());
 
@@ -163,56 +189,78 @@ pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<Exit
         Err(e) => anyhow::bail!("{e}"),
     };
     let ctx = Ctx { args: &args, pattern, slots, engine: &engine, models, params, config: row_config };
+    let result = match (plan, weights) {
+        (Some(plan), Some(Weights::Field(w))) => field::run(&ctx, &plan, &w),
+        (Some(plan), _) => field::run(&ctx, &plan, &BTreeMap::new()),
+        (None, w) => {
+            let w = match w {
+                Some(Weights::Row(w)) => Some(w),
+                _ => None,
+            };
+            let row = RowPaths { dir: &dir, post: args.post.as_deref(), out: &args.out, label: "", since };
+            phenotype_row(&ctx, &row, w.as_ref()).map(|m| println!("row: {}", m.line(&args.out)))
+        }
+    };
+    engine.shutdown();
+    result.map(|()| ExitCode::SUCCESS)
+}
 
-    let (mut pre, counts, mut analysed_now) = process_row(&ctx, &args.rowdir, &args.out, "pre")?;
-    let harvest = match &args.post {
+/// Where one row's images and outputs are.
+struct RowPaths<'a> {
+    /// The row's images.
+    dir: &'a Path,
+    /// The same row after harvest.
+    post: Option<&'a Path>,
+    /// Its output folder.
+    out: &'a Path,
+    /// Its name on the progress bars (empty for a lone row).
+    label: &'a str,
+    /// Where its `elapsed_s` counts from.
+    since: Instant,
+}
+
+/// One row, pre- (and post-) harvest, into its output folder; `metrics.json` is written
+/// last, so a row with one is complete.
+fn phenotype_row(
+    ctx: &Ctx<'_>,
+    row: &RowPaths<'_>,
+    weights: Option<&BTreeMap<usize, f64>>,
+) -> anyhow::Result<outputs::Metrics> {
+    let label =
+        |part: &str| if row.label.is_empty() { part.to_string() } else { format!("{} {part}", row.label) };
+    let (mut pre, counts, mut analysed_now) = process_row(ctx, row.dir, row.out, &label("pre"))?;
+    let harvest = match row.post {
         Some(dir) => {
-            let (post, _, n) = process_row(&ctx, dir, &args.out.join("post"), "post")?;
+            let (post, _, n) = process_row(ctx, dir, &row.out.join("post"), &label("post"))?;
             analysed_now += n;
-            let alignment = apply_harvest(&mut pre.result, &post.result, &ctx.config.row);
-            if !alignment.by_ribbons {
-                eprintln!(
-                    "warning: {} ribbons before and {} after harvest: rows compared without ribbon alignment",
-                    pre.result.ribbons.len(),
-                    post.result.ribbons.len()
-                );
-            }
-            Some(HarvestSummary {
-                alignment,
-                harvested_trusses: pre.result.trusses.iter().filter(|t| t.harvested == Some(true)).count(),
-                harvested_fruit: pre.result.plots.iter().filter_map(|p| p.harvested_fruit).sum(),
-                post_fruit: post.result.fruit.len(),
-                post_trusses: post.result.trusses.len(),
-            })
+            Some(harvest(&mut pre, &post, &ctx.config.row))
         }
         None => None,
     };
-    let corr = weights.as_ref().and_then(|w| correlate_weights(&mut pre.result.plots, w));
-    outputs::write_csvs(&args.out, &pre)?;
-    draw::write_mosaic(&args.out.join("row.png"), &pre, &args.out.join("cache"))?;
-    draw::write_plot_chart(&args.out.join("plots.png"), &pre)?;
-    let elapsed = started.elapsed().as_secs_f64();
-    let m = outputs::metrics(&pre, counts, harvest, corr, elapsed, analysed_now);
-    outputs::write_metrics(&args.out, &m)?;
-    println!(
-        "row: {} images ({} skipped), {} fruit in {} trusses, {} ribbons → {} plots{}{}; {:.1}s ({:.1} images/s); results in {}",
-        m.images.analysed,
-        m.images.skipped,
-        m.fruit,
-        m.trusses,
-        m.ribbons,
-        m.plots,
-        m.harvest
-            .as_ref()
-            .map_or_else(String::new, |h| format!(", {} trusses harvested", h.harvested_trusses)),
-        m.radius_vs_weight.map_or_else(String::new, |c| format!(
-            ", radius vs weight r = {:.2} (p = {:.2e}, n = {})",
-            c.r, c.p, c.n
-        )),
-        elapsed,
-        m.images_per_s,
-        args.out.display()
-    );
-    engine.shutdown();
-    Ok(ExitCode::SUCCESS)
+    let corr = weights.and_then(|w| correlate_weights(&mut pre.result.plots, w));
+    outputs::write_csvs(row.out, &pre)?;
+    draw::write_mosaic(&row.out.join("row.png"), &pre, &row.out.join("cache"))?;
+    draw::write_plot_chart(&row.out.join("plots.png"), &pre)?;
+    let m = outputs::metrics(&pre, counts, harvest, corr, row.since.elapsed().as_secs_f64(), analysed_now);
+    outputs::write_metrics(row.out, &m)?;
+    Ok(m)
+}
+
+/// Marks the harvested trusses of `pre` from `post`.
+fn harvest(pre: &mut RowRun, post: &RowRun, params: &RowParams) -> HarvestSummary {
+    let alignment = apply_harvest(&mut pre.result, &post.result, params);
+    if !alignment.by_ribbons {
+        eprintln!(
+            "warning: {} ribbons before and {} after harvest: rows compared without ribbon alignment",
+            pre.result.ribbons.len(),
+            post.result.ribbons.len()
+        );
+    }
+    HarvestSummary {
+        alignment,
+        harvested_trusses: pre.result.trusses.iter().filter(|t| t.harvested == Some(true)).count(),
+        harvested_fruit: pre.result.plots.iter().filter_map(|p| p.harvested_fruit).sum(),
+        post_fruit: post.result.fruit.len(),
+        post_trusses: post.result.trusses.len(),
+    }
 }

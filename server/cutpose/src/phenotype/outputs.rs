@@ -8,7 +8,7 @@ use anyhow::Context;
 use cutpose_core::phenotype::assemble::HarvestAlignment;
 use cutpose_core::phenotype::chain::OffsetSource;
 use cutpose_core::phenotype::plots::Correlation;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::rowrun::RowRun;
 use crate::score::journal::write_atomic;
@@ -220,7 +220,7 @@ pub struct Metrics {
 }
 
 /// Image counts.
-#[derive(Debug, Serialize, Default)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, Default, PartialEq)]
 pub struct ImageCounts {
     /// Analysed.
     pub analysed: usize,
@@ -330,6 +330,31 @@ pub fn metrics(
         radius_vs_weight: corr,
         elapsed_s,
         images_per_s: analysed_now as f64 / elapsed_s.max(1e-9),
+    }
+}
+
+impl Metrics {
+    /// The run's one-line report (after `row: `).
+    pub fn line(&self, out: &Path) -> String {
+        format!(
+            "{} images ({} skipped), {} fruit in {} trusses, {} ribbons → {} plots{}{}; {:.1}s ({:.1} images/s); results in {}",
+            self.images.analysed,
+            self.images.skipped,
+            self.fruit,
+            self.trusses,
+            self.ribbons,
+            self.plots,
+            self.harvest
+                .as_ref()
+                .map_or_else(String::new, |h| format!(", {} trusses harvested", h.harvested_trusses)),
+            self.radius_vs_weight.map_or_else(String::new, |c| format!(
+                ", radius vs weight r = {:.2} (p = {:.2e}, n = {})",
+                c.r, c.p, c.n
+            )),
+            self.elapsed_s,
+            self.images_per_s,
+            out.display()
+        )
     }
 }
 

@@ -1,10 +1,7 @@
 //! Sharded scoring: `score --shard I/N` and `score merge`.
 //!
-//! A frame belongs to shard `fnv1a64(key) mod N`, where `key` is the frame's key (its path
-//! relative to the source root, `/`-separated) and `fnv1a64` is 64-bit FNV-1a over the key's
-//! UTF-8 bytes (offset basis `0xcbf29ce484222325`, prime `0x100000001b3`; the `fnv` crate). A
-//! frame's shard depends on its key alone, so adding frames to the source never moves a
-//! frame that is already scored to another shard.
+//! A frame belongs to shard `fnv1a64(key) mod N` of its key (its path relative to the
+//! source root, `/`-separated): the rule of every batch command, in [`crate::shard`].
 //!
 //! Each shard is an ordinary scoring run into its own `--out` (its own resumable
 //! `frames.jsonl`) plus a `shard.json` saying which share it holds. Its `tracks.csv` follows
@@ -14,63 +11,15 @@
 //! unsharded run derives them from its journal: `merge`'s outputs equal an unsharded run's.
 
 use std::collections::HashSet;
-use std::fmt;
-use std::hash::Hasher;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-use super::journal::{self, FrameRecord, write_atomic};
+use super::journal::{self, FrameRecord};
 use super::source::FrameSource;
 
-/// The name of a shard's description in its output folder.
-pub const SHARD_FILE: &str = "shard.json";
-
-/// Shard `index` of `count` (`--shard I/N`, `0 <= I < N`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Shard {
-    /// This shard, from 0.
-    pub index: u64,
-    /// How many shards the source is split into.
-    pub count: u64,
-}
-
-impl FromStr for Shard {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = || format!("'{s}' is not a shard: expected I/N with 0 <= I < N, e.g. 0/3");
-        let (i, n) = s.split_once('/').ok_or_else(bad)?;
-        let index: u64 = i.trim().parse().map_err(|_| bad())?;
-        let count: u64 = n.trim().parse().map_err(|_| bad())?;
-        if count == 0 || index >= count {
-            return Err(bad());
-        }
-        Ok(Shard { index, count })
-    }
-}
-
-impl fmt::Display for Shard {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}/{}", self.index, self.count)
-    }
-}
-
-/// 64-bit FNV-1a of the key's bytes: fixed and documented, unlike std's seeded SipHash.
-pub fn key_hash(key: &str) -> u64 {
-    let mut h = fnv::FnvHasher::default();
-    h.write(key.as_bytes());
-    h.finish()
-}
-
-impl Shard {
-    /// Whether the frame with this key belongs to this shard.
-    pub fn holds(&self, key: &str) -> bool {
-        key_hash(key) % self.count == self.index
-    }
-}
+pub use crate::shard::{SHARD_FILE, Shard};
 
 /// What a shard's `shard.json` records, written when the shard starts.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -117,19 +66,7 @@ impl ShardInfo {
 /// Writes `shard.json` into the shard's output folder; a folder holding another shard is
 /// refused (resuming must use the same `--shard`).
 pub fn write_info(out: &Path, info: &ShardInfo) -> anyhow::Result<()> {
-    let path = out.join(SHARD_FILE);
-    if let Ok(text) = std::fs::read(&path)
-        && let Ok(old) = serde_json::from_slice::<ShardInfo>(&text)
-        && old.shard != info.shard
-    {
-        anyhow::bail!(
-            "{} holds shard {}, not {}: give each shard its own --out",
-            out.display(),
-            old.shard,
-            info.shard
-        );
-    }
-    write_atomic(&path, &serde_json::to_vec_pretty(info)?)
+    crate::shard::write_info(out, info.shard, info)
 }
 
 /// The shards' records, checked to be the whole source exactly once, in key order, and the
@@ -194,41 +131,5 @@ fn check_shards(infos: &[ShardInfo], first: &ShardInfo) -> anyhow::Result<()> {
             );
         }
     }
-    let mut indices: Vec<u64> = infos.iter().map(|i| i.shard.index).collect();
-    indices.sort_unstable();
-    let expected: Vec<u64> = (0..count).collect();
-    if indices != expected {
-        anyhow::bail!("merge needs each of the shards 0..{count} once; got {indices:?}");
-    }
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fnv1a_matches_the_published_vectors() {
-        // FNV-1a 64 test vectors (Fowler–Noll–Vo reference).
-        assert_eq!(key_hash(""), 0xcbf2_9ce4_8422_2325);
-        assert_eq!(key_hash("a"), 0xaf63_dc4c_8601_ec8c);
-        assert_eq!(key_hash("foobar"), 0x8594_4171_f739_67e8);
-    }
-
-    #[test]
-    fn shards_parse_and_partition() {
-        assert_eq!("2/3".parse::<Shard>(), Ok(Shard { index: 2, count: 3 }));
-        for bad in ["3/3", "1/0", "x/2", "1", "-1/2"] {
-            assert!(bad.parse::<Shard>().is_err(), "{bad}");
-        }
-        let shards: Vec<Shard> = (0..3).map(|index| Shard { index, count: 3 }).collect();
-        let keys: Vec<String> = (0..300).map(|i| format!("rgb/f{i}.png")).collect();
-        let mut sizes = [0usize; 3];
-        for k in &keys {
-            let owners: Vec<&Shard> = shards.iter().filter(|s| s.holds(k)).collect();
-            assert_eq!(owners.len(), 1, "{k}");
-            sizes[owners[0].index as usize] += 1;
-        }
-        assert!(sizes.iter().all(|&n| n > 70), "{sizes:?}");
-    }
+    crate::shard::check_all(&infos.iter().map(|i| i.shard).collect::<Vec<_>>())
 }
