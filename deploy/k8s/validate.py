@@ -8,14 +8,14 @@ Debian's promtool).
    structural schemas in schemas/crds.json (what they do not cover: see its $comment).
 2. The manifests agree with each other and with the code: selectors match the pod labels,
    named ports exist, probe paths are routes of the server, the drain (preStop sleep +
-   --shutdown-grace-s) fits in terminationGracePeriodSeconds, the Indexed Job's shard count
-   matches its completions and the merge Job's shard list, every cutpose_* series named in
+   --shutdown-grace-s) fits in terminationGracePeriodSeconds, each Indexed Job's shard count
+   (score and phenotype) matches its completions and its merge Job's shard list, every cutpose_* series named in
    the rules, the HPA, the adapter rule and the dashboard is one server/cutpose/src/metrics.rs
    registers.
 3. promtool: `check rules` on the PrometheusRule's groups and on every dashboard query (as
    recording rules), and `test rules` with tests/alerts_test.yaml.
 4. Self-test: a manifest broken on purpose (grace period shorter than the drain, an unknown
-   field) is refused, so the checks above can fail.
+   field, a merge Job missing a shard) is refused, so the checks above can fail.
 """
 
 import copy
@@ -142,22 +142,32 @@ def consistency_errors(docs):
 
 
 def shard_errors(docs):
-    """The Indexed Job's N is its completions, and the merge Job names shards 0..N-1."""
+    """Each Indexed Job's N is its completions, and the merge Job of its command (`score
+    merge`, `phenotype merge`) names its shard folders 0..N-1."""
     errors = []
     jobs = by_kind(docs, "Job")
     for job in jobs:
         if job["spec"].get("completionMode") != "Indexed":
             continue
-        n = job["spec"]["completions"]
-        env = {e["name"]: e.get("value") for c in job["spec"]["template"]["spec"]["containers"] for e in c.get("env", [])}
+        name, n = job["metadata"]["name"], job["spec"]["completions"]
+        container = job["spec"]["template"]["spec"]["containers"][0]
+        env = {e["name"]: e.get("value") for e in container.get("env", [])}
         if env.get("CUTPOSE_SHARD") != f"$(SHARD_INDEX)/{n}":
-            errors.append(f"job {job['metadata']['name']}: CUTPOSE_SHARD {env.get('CUTPOSE_SHARD')} is not index/{n}")
-        for merge in jobs:
+            errors.append(f"job {name}: CUTPOSE_SHARD {env.get('CUTPOSE_SHARD')} is not index/{n}")
+        command = container["args"][0]
+        outs = [a.split("=", 1)[1] for a in container["args"] if a.startswith("--out=")]
+        if len(outs) != 1 or "$(SHARD_INDEX)" not in outs[0]:
+            errors.append(f"job {name}: --out= does not name a folder per $(SHARD_INDEX)")
+            continue
+        expected = [outs[0].replace("$(SHARD_INDEX)", str(i)) for i in range(n)]
+        merges = [m for m in jobs if m["spec"]["template"]["spec"]["containers"][0]["args"][:2] == [command, "merge"]]
+        if not merges:
+            errors.append(f"job {name}: no `{command} merge` Job for its shards")
+        for merge in merges:
             args = merge["spec"]["template"]["spec"]["containers"][0]["args"]
-            if args[:2] == ["score", "merge"]:
-                shards = [a for a in args[2:] if not a.startswith("--")]
-                if shards != [f"/data/runs/shard-{i}" for i in range(n)]:
-                    errors.append(f"job {merge['metadata']['name']}: merges {shards}, not the {n} shards")
+            shards = [a for a in args[2:] if not a.startswith("--")]
+            if shards != expected:
+                errors.append(f"job {merge['metadata']['name']}: merges {shards}, not the {n} shards {expected}")
     return errors
 
 
@@ -203,6 +213,15 @@ def self_test(docs):
     rule = copy.deepcopy(by_kind(docs, "PrometheusRule")[0])
     rule["spec"]["groups"][0]["rules"][0]["for"] = "five minutes"
     failures = []
+    for job in by_kind(docs, "Job"):
+        args = job["spec"]["template"]["spec"]["containers"][0]["args"]
+        if args[1:2] != ["merge"]:
+            continue
+        short = copy.deepcopy(job)
+        short_args = short["spec"]["template"]["spec"]["containers"][0]["args"]
+        short_args.remove([a for a in args[2:] if not a.startswith("--")][-1])
+        if not shard_errors([(n, short if d is job else d) for n, d in docs]):
+            failures.append(f"{args[0]} merge missing a shard was accepted")
     if not drain_errors(dep):
         failures.append("a grace period shorter than the drain was accepted")
     if not schema_errors(unknown):
