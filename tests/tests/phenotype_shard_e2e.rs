@@ -7,7 +7,6 @@
 
 mod common;
 
-#[allow(dead_code, unused_imports)]
 #[path = "../../server/cutpose-core/tests/common/row.rs"]
 mod row;
 
@@ -81,7 +80,7 @@ fn json(dir: &Path, name: &str) -> serde_json::Value {
 fn journal(dir: &Path, name: &str) -> Vec<serde_json::Value> {
     let mut rows: Vec<serde_json::Value> =
         read(dir, name).lines().map(|l| serde_json::from_str(l).expect("whole lines")).collect();
-    rows.sort_by(|a, b| a.to_string().cmp(&b.to_string()));
+    rows.sort_by_key(serde_json::Value::to_string);
     rows
 }
 
