@@ -198,3 +198,61 @@ pub fn write(out: &Path, rows: &[String]) -> anyhow::Result<FieldSummary> {
     write_atomic(&out.join(SUMMARY_FILES[2]), &serde_json::to_vec_pretty(&s)?)?;
     Ok(s)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cutpose_core::phenotype::plots::pearson;
+
+    fn row(
+        out: &Path,
+        name: &str,
+        harvest: Option<(usize, usize)>,
+        plots: &[(usize, f64, Option<f64>, f64)],
+    ) {
+        let dir = out.join(name);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let harvest = harvest.map(|(t, f)| {
+            serde_json::json!({"alignment": {}, "harvested_trusses": t, "harvested_fruit": f, "post_fruit": 1})
+        });
+        let m = serde_json::json!({
+            "images": {"analysed": 6, "skipped": 1, "discarded": 2, "unmatched": 0, "stops": 2},
+            "fruit": 10, "trusses": 3, "ribbons": 2, "plots": plots.len(), "row_length_mm": 1000.25,
+            "harvest": harvest, "elapsed_s": 1.0,
+        });
+        std::fs::write(dir.join("metrics.json"), m.to_string()).expect("metrics");
+        let mut csv = String::from(
+            "plot,start_x_px,end_x_px,fruit,trusses,mean_radius_mm,median_radius_mm,harvested_trusses,\
+             harvested_fruit,harvested_mean_radius_mm,harvested_median_radius_mm,weight\n",
+        );
+        for (p, r, hr, w) in plots {
+            let h = hr.map_or_else(|| ",,,".to_string(), |hr| format!("1,2,{hr:.3},{hr:.3}"));
+            csv += &format!("{p},0.000,1.000,3,1,{r:.3},{r:.3},{h},{w}\n");
+        }
+        std::fs::write(dir.join("plots.csv"), csv).expect("plots");
+    }
+
+    #[test]
+    fn the_summary_adds_the_rows_and_correlates_every_plot() {
+        let out = std::env::temp_dir().join(format!("cutpose-field-summary-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        // Row a without harvest (its radii count), row b with (its harvested radii count).
+        row(&out, "a", None, &[(0, 28.0, None, 90.0), (1, 31.5, None, 130.0)]);
+        row(&out, "b", Some((2, 7)), &[(0, 50.0, Some(29.0), 100.0), (1, 50.0, Some(36.25), 190.0)]);
+        let s = write(&out, &["a".into(), "b".into()]).expect("summary");
+        assert_eq!(
+            (s.rows, s.images.analysed, s.images.skipped, s.fruit, s.plots, s.row_length_mm),
+            (2, 12, 2, 20, 4, 2000.5)
+        );
+        assert_eq!(s.harvest, Some(HarvestTotals { harvested_trusses: 2, harvested_fruit: 7 }));
+        let want = pearson(&[28.0, 31.5, 29.0, 36.25], &[90.0, 130.0, 100.0, 190.0]).expect("r");
+        assert_eq!(s.radius_vs_weight, Some(want));
+        let plots = std::fs::read_to_string(out.join("plots.csv")).expect("plots.csv");
+        assert!(plots.starts_with("row,plot,start_x_px,"), "{plots}");
+        assert_eq!(plots.lines().nth(3), Some("b,0,0.000,1.000,3,1,50.000,50.000,1,2,29.000,29.000,100"));
+        let rows = std::fs::read_to_string(out.join("rows.csv")).expect("rows.csv");
+        assert_eq!(rows.lines().nth(1), Some("a,6,1,2,0,2,10,3,2,2,,,1000.250"));
+        assert_eq!(rows.lines().nth(2), Some("b,6,1,2,0,2,10,3,2,2,2,7,1000.250"));
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
