@@ -159,10 +159,23 @@ pub fn dispatch(cmd: PhenotypeCommand, ort_lib: Option<PathBuf>) -> anyhow::Resu
     }
 }
 
-/// The plot weights of `--weights`: of the one row, or of each row (`--rows`).
-enum Weights {
-    Row(BTreeMap<usize, f64>),
-    Field(BTreeMap<String, BTreeMap<usize, f64>>),
+/// What a run covers: one row, or the rows of a field (`--rows`), each with the plot
+/// weights of `--weights`.
+enum Job {
+    Row(Option<BTreeMap<usize, f64>>),
+    Field(field::Plan, BTreeMap<String, BTreeMap<usize, f64>>),
+}
+
+impl Job {
+    /// The job of `args`, its folder read and its weights parsed (before any model loads).
+    fn new(args: &PhenotypeArgs, dir: &Path) -> anyhow::Result<Self> {
+        Ok(if args.rows {
+            let weights = args.weights.as_deref().map(field::read_weights).transpose()?;
+            Job::Field(field::plan(dir, args.shard)?, weights.unwrap_or_default())
+        } else {
+            Job::Row(args.weights.as_deref().map(outputs::read_weights).transpose()?)
+        })
+    }
 }
 
 /// Runs `cutpose phenotype`.
@@ -172,12 +185,7 @@ pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<Exit
     let pattern = FileNamePattern::parse(&args.pattern).map_err(|e| anyhow::anyhow!("--pattern: {e}"))?;
     let slots = source::slots(&args.cameras, &args.camera_heights)?;
     let (params, row_config) = config(&args, &slots)?;
-    let plan = args.rows.then(|| field::plan(&dir, args.shard)).transpose()?;
-    let weights = match (&args.weights, args.rows) {
-        (None, _) => None,
-        (Some(w), false) => Some(Weights::Row(outputs::read_weights(w)?)),
-        (Some(w), true) => Some(Weights::Field(field::read_weights(w)?)),
-    };
+    let job = Job::new(&args, &dir)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     crate::score::fonts::init(args.font.as_deref());
 
@@ -189,16 +197,11 @@ pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<Exit
         Err(e) => anyhow::bail!("{e}"),
     };
     let ctx = Ctx { args: &args, pattern, slots, engine: &engine, models, params, config: row_config };
-    let result = match (plan, weights) {
-        (Some(plan), Some(Weights::Field(w))) => field::run(&ctx, &plan, &w),
-        (Some(plan), _) => field::run(&ctx, &plan, &BTreeMap::new()),
-        (None, w) => {
-            let w = match w {
-                Some(Weights::Row(w)) => Some(w),
-                _ => None,
-            };
+    let result = match job {
+        Job::Field(plan, weights) => field::run(&ctx, &plan, &weights),
+        Job::Row(weights) => {
             let row = RowPaths { dir: &dir, post: args.post.as_deref(), out: &args.out, label: "", since };
-            phenotype_row(&ctx, &row, w.as_ref()).map(|m| println!("row: {}", m.line(&args.out)))
+            phenotype_row(&ctx, &row, weights.as_ref()).map(|m| println!("row: {}", m.line(&args.out)))
         }
     };
     engine.shutdown();
