@@ -241,6 +241,14 @@ fn phenotype_shard_flags_are_checked() {
     let (code, _, err) = run_cli(&["phenotype", "--rows", "examples/row", "--out", o], &root());
     assert_ne!(code, 0);
     assert!(err.contains("no row folders"), "{err}");
+    // A row that fails is named; the command fails and writes no summary.
+    let field = dir.join("field");
+    std::fs::create_dir_all(field.join("empty-row")).expect("dir");
+    let (code, _, err) =
+        run_cli(&["phenotype", "--rows", field.to_str().expect("utf-8"), "--out", o], &root());
+    assert_ne!(code, 0);
+    assert!(err.contains("empty-row: failed") && err.contains("1 of 1 rows failed (empty-row)"), "{err}");
+    assert!(!out.join("field.json").exists());
     let (code, _, err) = run_cli(&["phenotype", "merge", "examples", "--out", o], &root());
     assert_ne!(code, 0);
     assert!(err.contains("not a shard's output"), "{err}");
