@@ -14,7 +14,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{binary, fresh_dir, root, run_cli};
+use common::{assert_json_close, binary, fresh_dir, root, run_cli};
 use cutpose::shard::Shard;
 use image::{ImageBuffer, Luma};
 use row::{RowRun, RowSpec};
@@ -82,30 +82,6 @@ fn journal(dir: &Path, name: &str) -> Vec<serde_json::Value> {
         read(dir, name).lines().map(|l| serde_json::from_str(l).expect("whole lines")).collect();
     rows.sort_by_key(serde_json::Value::to_string);
     rows
-}
-
-/// Equal JSON, numbers to 1e-12.
-fn assert_close(a: &serde_json::Value, b: &serde_json::Value, at: &str) {
-    use serde_json::Value;
-    match (a, b) {
-        (Value::Number(x), Value::Number(y)) => {
-            let (x, y) = (x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN));
-            assert!((x - y).abs() <= 1e-12, "{at}: {x} vs {y}");
-        }
-        (Value::Array(x), Value::Array(y)) => {
-            assert_eq!(x.len(), y.len(), "{at}");
-            for (i, (x, y)) in x.iter().zip(y).enumerate() {
-                assert_close(x, y, &format!("{at}[{i}]"));
-            }
-        }
-        (Value::Object(x), Value::Object(y)) => {
-            assert_eq!(x.keys().collect::<Vec<_>>(), y.keys().collect::<Vec<_>>(), "{at}");
-            for (k, v) in x {
-                assert_close(v, &y[k], &format!("{at}.{k}"));
-            }
-        }
-        _ => assert_eq!(a, b, "{at}"),
-    }
 }
 
 /// A row's `metrics.json` without the invocation's timing.
@@ -211,7 +187,7 @@ fn two_shards_merged_equal_one_unsharded_run() {
     for name in ["rows.csv", "plots.csv"] {
         assert_eq!(read(&merged, name), read(&whole, name), "{name}");
     }
-    assert_close(&json(&merged, "field.json"), &summary, "field.json");
+    assert_json_close(&json(&merged, "field.json"), &summary, "field.json");
     for row in ROWS {
         let (a, b) = (merged.join(row), whole.join(row));
         for name in ["fruits.csv", "trusses.csv", "plots.csv", "registration.csv"] {
@@ -220,7 +196,7 @@ fn two_shards_merged_equal_one_unsharded_run() {
         for name in ["images.jsonl", "columns.jsonl"] {
             assert_eq!(journal(&a, name), journal(&b, name), "{row}/{name}");
         }
-        assert_close(&row_metrics(&a), &row_metrics(&b), &format!("{row}/metrics.json"));
+        assert_json_close(&row_metrics(&a), &row_metrics(&b), &format!("{row}/metrics.json"));
         assert_eq!(
             std::fs::read(a.join("row.png")).ok(),
             std::fs::read(b.join("row.png")).ok(),

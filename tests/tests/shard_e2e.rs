@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{binary, fresh_dir, root, run_cli};
+use common::{assert_json_close, binary, fresh_dir, root, run_cli};
 
 /// Twelve frames (the demo frame, its depth moved 5 mm farther each frame, so cut points
 /// differ and tracks filter a moving point) and one broken file; YOLO labels for even frames.
@@ -38,30 +38,6 @@ fn journal_rows(dir: &Path) -> Vec<serde_json::Value> {
 
 fn read(dir: &Path, name: &str) -> String {
     std::fs::read_to_string(dir.join(name)).unwrap_or_else(|e| panic!("{}/{name}: {e}", dir.display()))
-}
-
-/// Equal JSON, numbers to 1e-12.
-fn assert_close(a: &serde_json::Value, b: &serde_json::Value, at: &str) {
-    use serde_json::Value;
-    match (a, b) {
-        (Value::Number(x), Value::Number(y)) => {
-            let (x, y) = (x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN));
-            assert!((x - y).abs() <= 1e-12, "{at}: {x} vs {y}");
-        }
-        (Value::Array(x), Value::Array(y)) => {
-            assert_eq!(x.len(), y.len(), "{at}");
-            for (i, (x, y)) in x.iter().zip(y).enumerate() {
-                assert_close(x, y, &format!("{at}[{i}]"));
-            }
-        }
-        (Value::Object(x), Value::Object(y)) => {
-            assert_eq!(x.keys().collect::<Vec<_>>(), y.keys().collect::<Vec<_>>(), "{at}");
-            for (k, v) in x {
-                assert_close(v, &y[k], &format!("{at}.{k}"));
-            }
-        }
-        _ => assert_eq!(a, b, "{at}"),
-    }
 }
 
 /// Runs shard `i`/3 and kills it once its journal has a line; leaves the journal as a
@@ -146,7 +122,7 @@ fn three_shards_merged_equal_one_unsharded_run() {
         |d: &Path| serde_json::from_str::<serde_json::Value>(&read(d, "metrics.json")).expect("json");
     let (m, w) = (metrics(&merged), metrics(&whole));
     assert_eq!(w["instances"], 6, "{w}");
-    assert_close(&m, &w, "metrics");
+    assert_json_close(&m, &w, "metrics");
 }
 
 #[test]
