@@ -32,6 +32,7 @@ COPY --from=build /src/target/release/cutpose /usr/local/bin/cutpose
 COPY models/manifest.toml /models/manifest.toml
 COPY models/planted /models/planted
 COPY models/tiny /models/tiny
+COPY models/classifier /models/classifier
 COPY examples/frame /examples/frame
 ENV CUTPOSE_ORT_LIB=/opt/onnxruntime/lib/libonnxruntime.so.${ORT_VERSION} \
     CUTPOSE_MODELS=/models \
