@@ -191,6 +191,10 @@ pub struct ModelSpec {
     /// `pipeline::tomato::KEYPOINT_ROLES`, from the manifest's `keypoint_roles`.
     #[serde(default)]
     pub keypoint_roles: Option<[usize; 4]>,
+    /// SimCC flip test: each crop also runs mirrored, in the same batch, and the two
+    /// distributions are averaged (manifest `flip_test = true`; off by default).
+    #[serde(default)]
+    pub flip_test: bool,
 }
 
 /// The keypoints the tomato pipeline (P1) reads, by role (SPEC P1 order).

@@ -70,6 +70,7 @@ pub fn spec(
         max_batch: 8,
         letterbox: crate::formats::Letterbox::Fixed,
         keypoint_roles: None,
+        flip_test: false,
     }
 }
 

@@ -73,6 +73,10 @@ pub struct ModelEntry {
     /// `keypoint_roles = { branch_point = "left_wrist", abscission = "left_elbow", … }`.
     #[serde(default)]
     pub keypoint_roles: Option<BTreeMap<TomatoKeypoint, String>>,
+    /// SimCC flip test: also run every crop mirrored, in the same batch, and average the two
+    /// distributions (`simcc` only; default off — docs/fusion.md measures its cost).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub flip_test: bool,
 }
 
 /// The `[pipelines.NAME]` key of an instance segmenter: the resolver's detector slot (a
@@ -348,6 +352,9 @@ fn validate_model(m: ModelEntry) -> Result<ModelEntry, String> {
     {
         return Err(format!("simcc_split_ratio = {r} must be positive"));
     }
+    if m.flip_test && m.format != ModelFormat::Simcc {
+        return Err(format!("flip_test = true is for simcc keypoint models, not format {}", m.format));
+    }
     Ok(m)
 }
 
@@ -372,6 +379,7 @@ file = "tiny/simcc.onnx"
 keypoints = ["branch_point", "abscission", "calyx", "fruit_center"]
 input_size = [256, 192]
 simcc_split_ratio = 2.0
+flip_test = true
 
 [[models]]
 name = "grape-stem"
@@ -434,6 +442,7 @@ segmenter = "grape-stem"
         let kpt = m.model("pedicel-kpt").expect("present");
         assert_eq!(kpt.input_size, Some([256, 192]));
         assert_eq!(kpt.keypoints.as_ref().map(Vec::len), Some(4));
+        assert!(kpt.flip_test && !det.flip_test, "flip_test is read, off unless named");
         assert_eq!(m.pipelines["tomato"].keypoints.as_deref(), Some("pedicel-kpt"));
         assert_eq!(
             m.pipelines["grape"].slots(),
@@ -548,6 +557,7 @@ segmenter = "grape-stem"
             ("conf = 0.3", "max_det = 0", "max_det"),
             ("conf = 0.3", "input_size = [0, 640]", "input_size"),
             ("conf = 0.3", "input_size = [640]", "input_size"),
+            ("conf = 0.3", "flip_test = true", "flip_test"),
         ] {
             let (model, reason) = model_error(&GOOD.replace(from, to));
             assert_eq!(model, "tomato-det", "{to}");

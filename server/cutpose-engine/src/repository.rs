@@ -168,6 +168,7 @@ fn load_classifier(dir: &Path, entry: &ModelEntry, opts: &EngineOptions) -> Resu
         max_batch: 1,
         letterbox: Default::default(),
         keypoint_roles: None,
+        flip_test: false,
     };
     let info = ModelInfo {
         name: entry.name.clone(),

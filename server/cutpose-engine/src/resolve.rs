@@ -295,6 +295,7 @@ pub(crate) fn resolve(
         max_batch,
         letterbox,
         keypoint_roles,
+        flip_test: entry.flip_test,
     };
     Ok(Resolved { spec, num_classes: facts.num_classes, dynamic_batch, batchable, task: md.task })
 }
@@ -326,6 +327,7 @@ mod tests {
             keypoint_threshold: None,
             simcc_split_ratio: None,
             keypoint_roles: None,
+            flip_test: false,
         }
     }
 

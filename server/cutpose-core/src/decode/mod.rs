@@ -11,7 +11,7 @@ mod yolo;
 
 pub use mask::Mask;
 pub use semantic::{LabelMap, argmax_labels};
-pub use simcc::{SimccKeypoint, decode_simcc};
+pub use simcc::{SimccKeypoint, decode_simcc, flip_average};
 
 use crate::boxes::{Detection, NmsParams};
 use crate::engine::{NamedTensors, Tensor, output};

@@ -12,11 +12,19 @@
 //! at least `1/√12` bin (one bin's quantisation). For a Gaussian-shaped response it is the
 //! Gaussian's sigma. It measures how sure the model is, which the depth fusion uses as the
 //! keypoint's sigma; it is not calibrated against a model's real errors.
+//!
+//! **Flip test** ([`flip_average`], MMPose's `flip_test`). The model also sees each crop
+//! mirrored left-right; its `simcc_x` is mapped back and averaged with the original's before
+//! decoding (the tomato keypoints have no left/right pairs to swap). The crop samples input
+//! pixel `j` at crop coordinate `j`, so the mirror shows a feature at `x` at `W − 1 − x`:
+//! original bin `i` reads the mirror's bin `r·(W − 1) − i` (`r` the split ratio; linear
+//! interpolation between bins when it is fractional). MMPose reverses the bins
+//! (`i → r·W − 1 − i`), which moves the peak `r − 1` bins (half an input pixel at `r = 2`).
 
-use ndarray::{ArrayView1, Axis};
+use ndarray::{Array3, ArrayView1, ArrayView3, Axis, Slice};
 
 use super::{DecodeError, f32_output};
-use crate::engine::NamedTensors;
+use crate::engine::{NamedTensors, Tensor};
 use crate::formats::ModelFormat;
 
 /// One decoded keypoint in the crop's input pixels.
@@ -78,6 +86,58 @@ fn peak(v: ArrayView1<'_, f32>) -> (f64, f32, f64) {
     }
     let spread = if mass > 0.0 { (moment / mass).sqrt() } else { 0.0 };
     (x, top, if spread.is_finite() { spread.max(quantum) } else { quantum })
+}
+
+/// The flip test's averaging: `outputs` hold `2n` crops, the `n` crops then their mirrored
+/// copies in the same order; returns the SimCC outputs of the `n` crops, each bin the mean
+/// of the crop's and of its mirror's response at the same place (`input_w`: the crop's
+/// width in input pixels). A bin whose mirror place falls outside the mirror's bins keeps
+/// the crop's own value.
+pub fn flip_average(
+    outputs: &NamedTensors,
+    input_w: usize,
+    split_ratio: f32,
+) -> Result<NamedTensors, DecodeError> {
+    let format = ModelFormat::Simcc;
+    let err = |reason: String| DecodeError { format, reason };
+    let view = |name: &str| -> Result<ArrayView3<'_, f32>, DecodeError> {
+        let a = f32_output(outputs, name, format)?;
+        let a = a.view().into_dimensionality::<ndarray::Ix3>().map_err(|e| err(e.to_string()))?;
+        if a.shape()[0] % 2 != 0 {
+            return Err(err(format!(
+                "flip test: {name} has {} crops, not originals and mirrors",
+                a.shape()[0]
+            )));
+        }
+        Ok(a)
+    };
+    let (sx, sy) = (view("simcc_x")?, view("simcc_y")?);
+    if sx.shape()[..2] != sy.shape()[..2] || sx.shape()[2] == 0 {
+        return Err(err(format!("flip test: simcc_x {:?} vs simcc_y {:?}", sx.shape(), sy.shape())));
+    }
+    let n = sx.shape()[0] / 2;
+    let (k, bins) = (sx.shape()[1], sx.shape()[2]);
+    let ratio = f64::from(split_ratio);
+    let mirror_of = |i: usize| ratio * (input_w as f64 - 1.0) - i as f64;
+    let mut x = Array3::<f32>::zeros((n, k, bins));
+    for ((b, j, i), out) in x.indexed_iter_mut() {
+        let own = sx[[b, j, i]];
+        let p = mirror_of(i);
+        let lo = p.floor();
+        *out = if p < 0.0 || p > (bins - 1) as f64 {
+            own
+        } else {
+            let (l, t) = (lo as usize, (p - lo) as f32);
+            let hi = (l + 1).min(bins - 1);
+            let mirrored = sx[[n + b, j, l]] * (1.0 - t) + sx[[n + b, j, hi]] * t;
+            0.5 * (own + mirrored)
+        };
+    }
+    let y = (&sy.slice_axis(Axis(0), Slice::from(..n)) + &sy.slice_axis(Axis(0), Slice::from(n..))) * 0.5;
+    Ok(vec![
+        ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
+        ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
+    ])
 }
 
 /// Decodes every crop of a batched SimCC output: `result[b][k]`.
@@ -166,5 +226,55 @@ mod tests {
         assert!((k.y - 50.875).abs() < 0.02, "y {}", k.y);
         assert!((k.sigma[0] - 3.0).abs() < 0.1, "sigma x {}", k.sigma[0]);
         assert!((k.sigma[1] - 2.0).abs() < 0.1, "sigma y {}", k.sigma[1]);
+    }
+
+    /// SimCC outputs of one keypoint: `x` over `crops_x` crops, `y` over `crops_y`.
+    fn simcc_of(x: Vec<f32>, crops_x: usize, y: Vec<f32>, crops_y: usize) -> NamedTensors {
+        let (bx, by) = (x.len() / crops_x, y.len() / crops_y);
+        let x = Array3::from_shape_vec((crops_x, 1, bx), x).expect("x");
+        let y = Array3::from_shape_vec((crops_y, 1, by), y).expect("y");
+        vec![
+            ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
+            ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
+        ]
+    }
+
+    fn simcc(x: Vec<f32>, y: Vec<f32>, crops: usize) -> NamedTensors {
+        simcc_of(x, crops, y, crops)
+    }
+
+    fn gauss(n: usize, mu: f64, s: f64) -> Vec<f32> {
+        (0..n).map(|i| (0.01 + 0.8 * (-(i as f64 - mu).powi(2) / (2.0 * s * s)).exp()) as f32).collect()
+    }
+
+    #[test]
+    fn flip_average_maps_the_mirror_back_and_cancels_a_horizontal_bias() {
+        // A 192-px-wide crop, split ratio 2: a feature at x = 100.15 px is bin 200.3; in
+        // the mirror it sits at 191 − 100.15 px, bin 181.7.
+        let (w, truth) = (192usize, 200.3);
+        let mirror = 2.0 * (w as f64 - 1.0) - truth;
+        let y = [gauss(512, 101.75, 4.0), gauss(512, 101.75, 4.0)].concat();
+        let exact = simcc([gauss(384, truth, 6.0), gauss(384, mirror, 6.0)].concat(), y.clone(), 2);
+        let k = decode_simcc(&flip_average(&exact, w, 2.0).expect("averages"), 2.0).expect("decodes")[0][0];
+        assert!((k.x - truth / 2.0).abs() < 0.02, "x {}", k.x);
+        assert!((k.y - 101.75 / 2.0).abs() < 0.02, "y {}", k.y);
+        // A model that answers 3 bins right of every feature: alone it is 1.5 px off; with
+        // its mirror (3 bins right of the mirrored feature, 3 bins left once mapped back)
+        // the bias cancels.
+        let biased = simcc([gauss(384, truth + 3.0, 6.0), gauss(384, mirror + 3.0, 6.0)].concat(), y, 2);
+        let alone = decode_simcc(&biased, 2.0).expect("decodes")[0][0];
+        assert!((alone.x - (truth + 3.0) / 2.0).abs() < 0.02, "x {}", alone.x);
+        let k = decode_simcc(&flip_average(&biased, w, 2.0).expect("averages"), 2.0).expect("decodes")[0][0];
+        assert!((k.x - truth / 2.0).abs() < 0.05, "x {}", k.x);
+        // The two modes' disagreement widens the spread.
+        assert!(k.sigma[0] > alone.sigma[0], "{} vs {}", k.sigma[0], alone.sigma[0]);
+    }
+
+    #[test]
+    fn flip_average_needs_originals_and_mirrors() {
+        let odd = simcc(gauss(3 * 384, 10.0, 2.0), gauss(3 * 512, 10.0, 2.0), 3);
+        assert!(flip_average(&odd, 192, 2.0).is_err());
+        let mismatch = simcc_of(gauss(2 * 384, 10.0, 2.0), 2, gauss(4 * 512, 10.0, 2.0), 4);
+        assert!(flip_average(&mismatch, 192, 2.0).is_err());
     }
 }

@@ -194,6 +194,7 @@ mod tests {
             max_batch: 4,
             letterbox: crate::formats::Letterbox::Fixed,
             keypoint_roles: None,
+            flip_test: false,
         }
     }
 

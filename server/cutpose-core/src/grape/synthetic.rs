@@ -40,6 +40,7 @@ pub fn planted_spec(name: &str, max_batch: usize) -> ModelSpec {
         max_batch,
         letterbox: crate::formats::Letterbox::Fixed,
         keypoint_roles: None,
+        flip_test: false,
     }
 }
 

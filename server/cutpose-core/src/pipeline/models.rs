@@ -588,6 +588,7 @@ mod tests {
             max_batch: 1,
             letterbox: crate::formats::Letterbox::Fixed,
             keypoint_roles: None,
+            flip_test: false,
         }
     }
 

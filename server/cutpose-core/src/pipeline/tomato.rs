@@ -12,7 +12,7 @@ use ndarray::Array4;
 use super::detect::input_name;
 use super::{DetectorRun, PipelineError, Timings, detect_batch};
 use crate::boxes::NmsParams;
-use crate::decode::{Object, SimccKeypoint, decode_simcc};
+use crate::decode::{Object, SimccKeypoint, decode_simcc, flip_average};
 use crate::engine::{Engine, Tensor};
 use crate::formats::{ModelFormat, ModelSpec, Preprocessing};
 use crate::frame::Frame;
@@ -55,6 +55,9 @@ pub struct TomatoParams {
     pub keypoint_threshold: f32,
     /// RTMPose crop padding (1.25).
     pub crop_padding: f64,
+    /// SimCC flip test: every crop also runs mirrored, in the same batch, and the two
+    /// distributions are averaged before decoding (the keypoint model's `flip_test`).
+    pub flip_test: bool,
     /// How the keypoints are lifted to 3D (`fit` by default; `sample` for comparison).
     pub depth_fusion: DepthFusion,
     /// Constants of the fusion stage.
@@ -72,6 +75,7 @@ impl TomatoParams {
             nms: models.detector.nms,
             keypoint_threshold: kp_threshold,
             crop_padding: 1.25,
+            flip_test: models.keypoints.is_some_and(|k| k.flip_test),
             depth_fusion: DepthFusion::default(),
             fusion: FusionParams::default(),
             base_from_camera: None,
@@ -86,6 +90,7 @@ impl TomatoParams {
             nms: NmsParams::default(),
             keypoint_threshold,
             crop_padding: 1.25,
+            flip_test: false,
             depth_fusion: DepthFusion::default(),
             fusion: FusionParams::default(),
             base_from_camera: None,
@@ -168,7 +173,7 @@ pub fn run_tomato_batch(
                     .collect()
             })
             .collect(),
-        Some(kp_spec) => run_keypoints(&images, &objects, kp_spec, params.crop_padding, engine, timings)?,
+        Some(kp_spec) => run_keypoints(&images, &objects, kp_spec, params, engine, timings)?,
     };
     let kp_spec = models.keypoints.unwrap_or(det_spec);
     let kp_names: Vec<String> = kp_spec.keypoint_names.clone();
@@ -199,12 +204,13 @@ pub fn run_tomato_batch(
 }
 
 /// Crops every box of every image (RTMPose convention) and runs the SimCC model once per
-/// batch chunk over all crops; returns keypoints in image pixels.
+/// batch chunk over all crops (with the flip test, each chunk's mirrored crops in the same
+/// batch); returns keypoints in image pixels.
 fn run_keypoints(
     images: &[&RgbImage],
     objects: &[Vec<Object>],
     spec: &ModelSpec,
-    padding: f64,
+    params: &TomatoParams,
     engine: &dyn Engine,
     timings: &mut Timings,
 ) -> Result<Vec<Vec<ObjectKeypoints>>, PipelineError> {
@@ -215,46 +221,29 @@ fn run_keypoints(
         .flat_map(|(i, objs)| {
             objs.iter().map(move |o| {
                 let b = o.detection.bbox;
-                (
-                    i,
-                    Crop::from_box(
-                        f64::from(b.x1),
-                        f64::from(b.y1),
-                        f64::from(b.x2),
-                        f64::from(b.y2),
-                        padding,
-                        in_w,
-                        in_h,
-                    ),
-                )
+                let (x1, y1, x2, y2) = (b.x1, b.y1, b.x2, b.y2);
+                let [x1, y1, x2, y2] = [x1, y1, x2, y2].map(f64::from);
+                (i, Crop::from_box(x1, y1, x2, y2, params.crop_padding, in_w, in_h))
             })
         })
         .collect();
+    let copies = if params.flip_test { 2 } else { 1 };
     let mut flat: Vec<ObjectKeypoints> = Vec::with_capacity(crops.len());
-    let plane = 3 * in_w * in_h;
-    for group in crops.chunks(spec.max_batch.max(1)) {
+    for group in crops.chunks((spec.max_batch.max(1) / copies).max(1)) {
         let input = timings.time("preprocess", || {
-            let mut data = vec![0.0f32; group.len() * plane];
-            // Crops are independent: one band of crops per core.
-            let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(group.len()).max(1);
-            let per = group.len().div_ceil(threads);
-            std::thread::scope(|scope| {
-                for (crops, out) in group.chunks(per).zip(data.chunks_mut(per * plane)) {
-                    scope.spawn(move || {
-                        for ((i, crop), out) in crops.iter().zip(out.chunks_mut(plane)) {
-                            crop.warp_into(images[*i], in_w, in_h, Preprocessing::ImagenetRgb, out);
-                        }
-                    });
-                }
-            });
-            Array4::from_shape_vec((group.len(), 3, in_h, in_w), data).map(|a| a.into_dyn())
+            let data = crop_batch(images, group, in_w, in_h, params.flip_test);
+            Array4::from_shape_vec((copies * group.len(), 3, in_h, in_w), data).map(|a| a.into_dyn())
         });
         let input = input.map_err(|e| PipelineError::Config(e.to_string()))?;
         let stage = format!("infer:{}", spec.name);
-        let outputs = timings.time(&stage, || {
-            engine.run(&spec.name, vec![(input_name(spec).to_string(), Tensor::F32(input))])
+        let outputs = timings.time(&stage, || infer_simcc(engine, spec, input))?;
+        let decoded = timings.time("postprocess", || {
+            if params.flip_test {
+                decode_simcc(&flip_average(&outputs, in_w, spec.simcc_split_ratio)?, spec.simcc_split_ratio)
+            } else {
+                decode_simcc(&outputs, spec.simcc_split_ratio)
+            }
         })?;
-        let decoded = timings.time("postprocess", || decode_simcc(&outputs, spec.simcc_split_ratio))?;
         if decoded.len() != group.len() {
             return Err(PipelineError::Config(format!(
                 "keypoint model '{}' returned {} crops for {}",
@@ -278,6 +267,66 @@ fn run_keypoints(
     Ok(objects.iter().map(|objs| objs.iter().map(|_| flat.next().unwrap_or_default()).collect()).collect())
 }
 
+/// The keypoint model's input for `group` (CHW per crop, ImageNet-normalised); with `mirror`
+/// the crops are followed by their left-right mirrored copies, in the same order.
+fn crop_batch(
+    images: &[&RgbImage],
+    group: &[(usize, Crop)],
+    in_w: usize,
+    in_h: usize,
+    mirror: bool,
+) -> Vec<f32> {
+    let plane = 3 * in_w * in_h;
+    let mut data = vec![0.0f32; if mirror { 2 } else { 1 } * group.len() * plane];
+    let (originals, mirrors) = data.split_at_mut(group.len() * plane);
+    // Crops are independent: one band of crops per core.
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(group.len()).max(1);
+    let per = group.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        for (crops, out) in group.chunks(per).zip(originals.chunks_mut(per * plane)) {
+            scope.spawn(move || {
+                for ((i, crop), out) in crops.iter().zip(out.chunks_mut(plane)) {
+                    crop.warp_into(images[*i], in_w, in_h, Preprocessing::ImagenetRgb, out);
+                }
+            });
+        }
+    });
+    for (src, dst) in originals.chunks(in_w).zip(mirrors.chunks_mut(in_w)) {
+        dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
+    }
+    data
+}
+
+/// Runs the keypoint model on `input` in calls of at most `max_batch` crops (one call unless
+/// the flip test doubled a chunk of a static-batch graph), the SimCC outputs joined.
+fn infer_simcc(
+    engine: &dyn Engine,
+    spec: &ModelSpec,
+    input: ndarray::ArrayD<f32>,
+) -> Result<crate::engine::NamedTensors, PipelineError> {
+    let name = input_name(spec).to_string();
+    let max = spec.max_batch.max(1);
+    if input.shape().first().is_none_or(|&b| b <= max) {
+        return Ok(engine.run(&spec.name, vec![(name, Tensor::F32(input))])?);
+    }
+    let mut parts = Vec::new();
+    for chunk in input.axis_chunks_iter(ndarray::Axis(0), max) {
+        parts.push(engine.run(&spec.name, vec![(name.clone(), Tensor::F32(chunk.to_owned()))])?);
+    }
+    ["simcc_x", "simcc_y"]
+        .into_iter()
+        .map(|key| {
+            let views = parts
+                .iter()
+                .map(|p| crate::decode::f32_output(p, key, ModelFormat::Simcc).map(|a| a.view()))
+                .collect::<Result<Vec<_>, _>>()?;
+            let joined = ndarray::concatenate(ndarray::Axis(0), &views)
+                .map_err(|e| PipelineError::Config(format!("keypoint model '{}': {key}: {e}", spec.name)))?;
+            Ok((key.to_string(), Tensor::F32(joined)))
+        })
+        .collect()
+}
+
 /// A SimCC keypoint's spread carried from crop input pixels to image pixels through the
 /// crop's local scale (per axis: the crop maps axes to axes).
 fn crop_sigma(crop: &Crop, k: &SimccKeypoint, in_w: usize, in_h: usize) -> Option<[f64; 2]> {
@@ -293,6 +342,37 @@ fn crop_sigma(crop: &Crop, k: &SimccKeypoint, in_w: usize, in_h: usize) -> Optio
 /// model gave the pedicel's two; a missing one falls back to the configured sigma.
 fn sigma_of(sigmas: [Option<[f64; 2]>; 4]) -> Option<[[f64; 2]; 4]> {
     (sigmas[1].is_some() && sigmas[2].is_some()).then(|| sigmas.map(|s| s.unwrap_or([f64::NAN; 2])))
+}
+
+/// The fusion's input for one object: the keypoints by role (branch point and fruit centre
+/// only when they score at least `threshold`), their scores and sigmas, the box, and the
+/// instance mask when the detector gave one (`yolov8-seg`), as the fruit's pixels.
+fn observation(object: &Object, kps: &[Keypoint], roles: &[usize; 4], threshold: f32) -> PedicelObservation {
+    let [ib, ia, ic, ifruit] = *roles;
+    let kp = |i: usize| kps.get(i);
+    let usable = |i: usize| kp(i).filter(|k| k.score >= f64::from(threshold)).map(|k| k.uv);
+    // A missing abscission or calyx is refused before; NaN would be refused by the fusion.
+    let uv = |i: usize| kp(i).map_or([f64::NAN; 2], |k| k.uv);
+    let mask = object.mask.as_ref().map(|m| FruitMask {
+        left_px: m.x0,
+        top_px: m.y0,
+        width_px: m.w,
+        height_px: m.h,
+        inside: (0..m.h)
+            .flat_map(|y| (0..m.w).map(move |x| (x, y)))
+            .map(|(x, y)| m.get(m.x0 + x, m.y0 + y))
+            .collect(),
+    });
+    PedicelObservation {
+        branch_uv: usable(ib),
+        abscission_uv: uv(ia),
+        calyx_uv: uv(ic),
+        fruit_center_uv: usable(ifruit),
+        scores: roles.map(|i| kp(i).map_or(0.0, |k| k.score)),
+        sigma_px: sigma_of(roles.map(|i| kp(i).and_then(|k| k.sigma_px))),
+        bbox: object.detection.bbox,
+        mask,
+    }
 }
 
 /// One target of class `class`: keypoints, their 3D positions and the cut pose, or the
@@ -331,7 +411,7 @@ pub(super) fn build_target(
         target.reason = Some("no depth in the request: 2D results only".to_string());
         return target;
     };
-    let [_, ia, ic, ifruit] = *roles;
+    let [ib, ia, ic, ifruit] = *roles;
     for (role, i) in [("abscission", ia), ("calyx", ic)] {
         match target.keypoints.get(i) {
             None => {
@@ -348,29 +428,7 @@ pub(super) fn build_target(
             Some(_) => {}
         }
     }
-    let mask = object.mask.as_ref().map(|m| FruitMask {
-        left_px: m.x0,
-        top_px: m.y0,
-        width_px: m.w,
-        height_px: m.h,
-        inside: (0..m.h)
-            .flat_map(|y| (0..m.w).map(move |x| (x, y)))
-            .map(|(x, y)| m.get(m.x0 + x, m.y0 + y))
-            .collect(),
-    });
-    let kp = |i: usize| target.keypoints.get(i);
-    let usable = |i: usize| kp(i).filter(|k| k.score >= f64::from(params.keypoint_threshold)).map(|k| k.uv);
-    let [ib, _, _, _] = *roles;
-    let obs = PedicelObservation {
-        branch_uv: usable(ib),
-        abscission_uv: target.keypoints[ia].uv,
-        calyx_uv: target.keypoints[ic].uv,
-        fruit_center_uv: usable(ifruit),
-        scores: [ib, ia, ic, ifruit].map(|i| kp(i).map_or(0.0, |k| k.score)),
-        sigma_px: sigma_of([ib, ia, ic, ifruit].map(|i| kp(i).and_then(|k| k.sigma_px))),
-        bbox: d.bbox,
-        mask,
-    };
+    let obs = observation(object, &target.keypoints, roles, params.keypoint_threshold);
     let fused = match fuse_pedicel(depth, camera, &obs, params.depth_fusion, &params.fusion) {
         Ok(f) => f,
         Err(e) => {
@@ -443,6 +501,7 @@ mod tests {
     use super::*;
     use crate::camera::CameraIntrinsics;
     use crate::depth::DepthImage;
+    use crate::engine::NamedTensors;
     use crate::formats::ModelRole;
     use crate::testing::{FakeEngine, planted_detector, planted_simcc, spec};
 
@@ -559,5 +618,151 @@ mod tests {
         let targets = run_tomato(&frame(), &models, &params, &engine, &mut Timings::default()).expect("runs");
         assert_eq!(targets[0].keypoints[1].uv, [320.0, 140.0]);
         assert!(targets[0].cut_pose.is_some(), "{:?}", targets[0].reason);
+    }
+
+    /// A `yolov8-seg` detector (320×320): the planted box, its mask the left half of the
+    /// input (prototype 0 is +1 there, −1 elsewhere; the box's coefficient 0 is 1).
+    fn planted_seg(inputs: &NamedTensors) -> Result<NamedTensors, crate::engine::EngineError> {
+        let b = inputs.first().map_or(1, |(_, t)| t.shape()[0]);
+        let mut out = Array3::<f32>::zeros((b, 4 + 1 + 32, 4));
+        let mut protos = ndarray::Array4::<f32>::zeros((b, 32, 80, 80));
+        for i in 0..b {
+            for (c, v) in [160.0, 150.0, 60.0, 120.0, 0.9, 1.0].iter().enumerate() {
+                out[[i, c, 0]] = *v;
+            }
+            let mut proto = protos.index_axis_mut(ndarray::Axis(0), i);
+            for ((_, x), p) in proto.index_axis_mut(ndarray::Axis(0), 0).indexed_iter_mut() {
+                *p = if x < 40 { 1.0 } else { -1.0 };
+            }
+        }
+        Ok(vec![
+            ("output0".to_string(), Tensor::F32(out.into_dyn())),
+            ("output1".to_string(), Tensor::F32(protos.into_dyn())),
+        ])
+    }
+
+    #[test]
+    fn a_seg_detectors_mask_reaches_the_fusion() {
+        let det = spec("seg", ModelRole::InstanceSegmenter, ModelFormat::Yolov8Seg, 320, 320);
+        let engine = FakeEngine::new().with_model("seg", planted_seg).with_model("kp", planted_simcc);
+        let f = frame();
+        let run = DetectorRun::new(&det, det.nms);
+        let objects = detect_batch(&[f.rgb()], &run, &engine, &mut Timings::default()).expect("detects");
+        let object = &objects[0][0];
+        let mask = object.mask.as_ref().expect("a seg detector's object has a mask");
+        // Box (260, 100)–(380, 340) in the image; the left half of the input is u < 320.
+        assert!(mask.get(270, 200) && !mask.get(350, 200));
+        let kps: Vec<Keypoint> = [[320.0, 150.0], [320.0, 160.0], [321.0, 180.0], [322.0, 250.0]]
+            .iter()
+            .map(|&uv| Keypoint {
+                name: String::new(),
+                uv,
+                score: 0.9,
+                xyz: None,
+                sigma_px: None,
+                refined_uv: None,
+            })
+            .collect();
+        let obs = observation(object, &kps, &[0, 1, 2, 3], 0.3);
+        let fruit = obs.mask.as_ref().expect("the mask goes into the fusion's observation");
+        let (mut inside, mut agree) = (0, true);
+        for v in 90..350 {
+            for u in 250..390 {
+                agree &= fruit.contains(u as i64, v as i64) == mask.get(u, v);
+                inside += usize::from(fruit.contains(u as i64, v as i64));
+            }
+        }
+        assert!(agree, "the observation's mask is the detector's, pixel for pixel");
+        assert_eq!(inside, mask.area());
+        assert!(inside > 50 * 230, "{inside} pixels");
+        // A box detector gives none: the fusion then takes the box.
+        let boxed = Object { mask: None, ..object.clone() };
+        assert!(observation(&boxed, &kps, &[0, 1, 2, 3], 0.3).mask.is_none());
+
+        // And through the pipeline: the seg detector stands in the detector slot.
+        let kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
+        let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
+        let targets =
+            run_tomato(&f, &models, &TomatoParams::for_models(&models), &engine, &mut Timings::default())
+                .expect("runs");
+        assert_eq!(targets.len(), 1);
+    }
+
+    /// A SimCC model (256×192, split ratio 2) that sees where the image is bright — the
+    /// brightness-weighted centroid of the crop's first channel — and answers it, for every
+    /// keypoint, as Gaussians of 4 bins, `bias` bins to the right on x. It is equivariant
+    /// under mirroring, as a trained model is approximately.
+    fn centroid_simcc(inputs: &NamedTensors, bias: f64) -> Result<NamedTensors, crate::engine::EngineError> {
+        let Some((_, Tensor::F32(img))) = inputs.first() else {
+            return Err(crate::engine::EngineError::UnknownModel("no f32 input".into()));
+        };
+        let b = img.shape()[0];
+        let mut x = Array3::<f32>::zeros((b, 4, 384));
+        let mut y = Array3::<f32>::zeros((b, 4, 512));
+        let gauss = |i: usize, mu: f64| (0.05 + (-(i as f64 - mu).powi(2) / 32.0).exp()) as f32;
+        for n in 0..b {
+            let (mut m, mut mx, mut my) = (0.0, 0.0, 0.0);
+            for r in 0..256 {
+                for c in 0..192 {
+                    let w = f64::from(img[[n, 0, r, c]]).max(0.0);
+                    (m, mx, my) = (m + w, mx + w * c as f64, my + w * r as f64);
+                }
+            }
+            let (cx, cy) = (mx / m, my / m);
+            for k in 0..4 {
+                for i in 0..384 {
+                    x[[n, k, i]] = gauss(i, 2.0 * cx + bias);
+                }
+                for i in 0..512 {
+                    y[[n, k, i]] = gauss(i, 2.0 * cy);
+                }
+            }
+        }
+        Ok(vec![
+            ("simcc_x".to_string(), Tensor::F32(x.into_dyn())),
+            ("simcc_y".to_string(), Tensor::F32(y.into_dyn())),
+        ])
+    }
+
+    #[test]
+    fn flip_test_averages_the_mirrored_crop_in_the_same_batch() {
+        // A white 5×5 square at (298..303, 210..215) on black, depth as `frame()`.
+        let mut rgb = RgbImage::new(640, 480);
+        for v in 210..215 {
+            for u in 298..303 {
+                rgb.put_pixel(u, v, image::Rgb([255, 255, 255]));
+            }
+        }
+        let f = Frame::rgbd(rgb, frame().depth().cloned().expect("depth"), camera()).expect("frame");
+        let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
+        let run = |bias: f64, flip: bool, max_batch: usize| {
+            let mut kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
+            (kp.flip_test, kp.max_batch) = (flip, max_batch);
+            let engine = FakeEngine::new()
+                .with_model("det", planted_detector)
+                .with_model("kp", move |i| centroid_simcc(i, bias));
+            let models = TomatoModels { detector: &det, keypoints: Some(&kp) };
+            let mut params = TomatoParams::for_models(&models);
+            assert_eq!(params.flip_test, flip, "the pipeline takes the model's switch");
+            params.depth_fusion = DepthFusion::Sample;
+            let targets = run_tomato(&f, &models, &params, &engine, &mut Timings::default()).expect("runs");
+            (targets[0].keypoints[1].uv, engine.calls())
+        };
+        let (truth, calls) = run(0.0, false, 8);
+        assert_eq!(calls[1], ("kp".to_string(), 1));
+        assert!((truth[0] - 300.0).abs() < 0.6 && (truth[1] - 212.0).abs() < 0.6, "{truth:?}");
+        // The crop maps 192 input px to 225 image px: 3 bins = 1.5 input px = 1.76 image px.
+        // (Crop and mirror then answer 6 bins apart, 1.5 of their sigmas: one mode.)
+        let (biased, _) = run(3.0, false, 8);
+        assert!((biased[0] - truth[0] - 1.5 * 225.0 / 192.0).abs() < 0.05, "{biased:?} vs {truth:?}");
+        let (flipped, calls) = run(3.0, true, 8);
+        assert_eq!(calls[1], ("kp".to_string(), 2), "crop and mirror in one batch");
+        assert!((flipped[0] - truth[0]).abs() < 0.05 && (flipped[1] - truth[1]).abs() < 1e-6, "{flipped:?}");
+        let (unbiased, _) = run(0.0, true, 8);
+        assert!((unbiased[0] - truth[0]).abs() < 0.05, "mirroring moves nothing: {unbiased:?}");
+        // A static-batch graph takes crop and mirror in two calls, with the same answer.
+        let (split, calls) = run(3.0, true, 1);
+        assert_eq!(&calls[1..], [("kp".to_string(), 1), ("kp".to_string(), 1)]);
+        assert!((split[0] - flipped[0]).abs() < 1e-9);
     }
 }
