@@ -3,7 +3,8 @@
 //!
 //! `--dump NOISE_PERCENT` instead prints one line per scene (errors and diagnostics) for
 //! investigating the accuracy suite; `--keypoint-noise [DEPTH_PERCENT]` prints the accuracy
-//! table under 2D keypoint noise (σ = 1, 2, 3 px plus 5 % gross errors; `docs/fusion.md`).
+//! table under 2D keypoint noise (σ = 1, 2, 3 px plus 5 % gross errors; `docs/fusion.md`);
+//! `--mask` the `fit` with and without the visible fruit's mask (a `yolov8-seg` detector's).
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -34,6 +35,43 @@ fn keypoint_noise_table(depth_percent: f64) {
     }
 }
 
+/// `fit` (refined line) with and without the fruit's instance mask, 150 scenes per case at
+/// 1 % depth noise.
+fn mask_table() {
+    // Each case with the keypoint seeds of `--keypoint-noise`'s case of the same noise (the
+    // index into its list), so that the "box" rows are that table's refined-line rows.
+    let cases = [
+        (KeypointNoise::exact(0.0), 0),
+        (KeypointNoise { gross_prob: 0.0, ..KeypointNoise::with_gross(2.0) }, 3),
+        (KeypointNoise::with_gross(2.0), 2),
+    ];
+    println!("150 scenes per case (50 hidden calyxes), 1 % depth noise, fit (refined line).\n\n{HEADER}");
+    let params = FusionParams::default();
+    for (case, c) in &cases {
+        let mut outcomes = [Vec::new(), Vec::new()];
+        for s in 0..150u64 {
+            let scene = Scene::generate(1000 + s, s % 3 == 0);
+            let depth = scene.depth(&DepthNoise::realsense(1.0), 7919 * s + 2);
+            let t = &scene.truth;
+            let obs = scene.noisy_obs(case, 104_729 * s + c);
+            for (k, mask) in [None, Some(scene.fruit_mask.clone())].into_iter().enumerate() {
+                let obs = cutpose_core::fusion::PedicelObservation { mask, ..obs.clone() };
+                let fused = fuse_pedicel(&depth, &scene.camera, &obs, DepthFusion::Fit, &params);
+                outcomes[k].push(
+                    fused.ok().map(|f| {
+                        common::accuracy::Outcome::of(&f, &t.direction, &t.cut_point, t.calyx_hidden)
+                    }),
+                );
+            }
+        }
+        for (k, name) in ["box (no mask)", "mask"].iter().enumerate() {
+            for (label, group) in [("all", None), ("visible", Some(false)), ("hidden", Some(true))] {
+                println!("{}", stats(&outcomes[k], group).row(name, &case_label(case), label));
+            }
+        }
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let scenes: u64 = 60;
@@ -47,6 +85,10 @@ fn main() {
     let no_branch = std::env::var("NO_BRANCH").is_ok();
     if let Some(k) = args.iter().position(|a| a == "--keypoint-noise") {
         keypoint_noise_table(args.get(k + 1).and_then(|s| s.parse().ok()).unwrap_or(1.0));
+        return;
+    }
+    if args.iter().any(|a| a == "--mask") {
+        mask_table();
         return;
     }
     if let Some(k) = args.iter().position(|a| a == "--dump") {

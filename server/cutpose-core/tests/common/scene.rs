@@ -24,7 +24,7 @@
 use cutpose_core::boxes::BBox;
 use cutpose_core::camera::CameraIntrinsics;
 use cutpose_core::depth::DepthImage;
-use cutpose_core::fusion::PedicelObservation;
+use cutpose_core::fusion::{FruitMask, PedicelObservation};
 use cutpose_core::pose::direction_from_yaw_pitch_deg;
 use nalgebra::{Point3, Rotation3, Unit, Vector3};
 use rand::{RngExt, SeedableRng};
@@ -126,6 +126,9 @@ pub struct Scene {
     pub camera: CameraIntrinsics,
     pub truth: Truth,
     pub obs: PedicelObservation,
+    /// The visible fruit's pixels over the detector box: what a `yolov8-seg` detector's
+    /// instance mask would be (the observation carries none; set `obs.mask` to use it).
+    pub fruit_mask: FruitMask,
     /// `[u0, v0, u1, v1]` (inclusive) of the rendered neighbourhood.
     pub roi: [usize; 4],
     clean: Vec<f32>,
@@ -438,7 +441,21 @@ impl Scene {
             pedicel_radius_m: pedicel_radius,
             pedicel_length_m: pedicel_length,
         };
-        Self { camera, truth, obs, roi, clean, edge, near_edge, across }
+        let b = obs.bbox;
+        let (left, top) = (b.x1.max(0.0).floor() as usize, b.y1.max(0.0).floor() as usize);
+        let right = (b.x2.ceil() as usize).min(WIDTH);
+        let bottom = (b.y2.ceil() as usize).min(HEIGHT);
+        let fruit_mask = FruitMask {
+            left_px: left,
+            top_px: top,
+            width_px: right.saturating_sub(left),
+            height_px: bottom.saturating_sub(top),
+            inside: (top..bottom)
+                .flat_map(|v| (left..right).map(move |u| (u, v)))
+                .map(|(u, v)| id[v * WIDTH + u] == 1)
+                .collect(),
+        };
+        Self { camera, truth, obs, fruit_mask, roi, clean, edge, near_edge, across }
     }
 
     /// The depth image under `noise`, seeded.
