@@ -636,7 +636,7 @@ mod tests {
     fn a_seg_detectors_mask_reaches_the_fusion() {
         let det = spec("seg", ModelRole::InstanceSegmenter, ModelFormat::Yolov8Seg, 320, 320);
         let engine = FakeEngine::new().with_model("seg", planted_seg).with_model("kp", planted_simcc);
-        let f = frame();
+        let f = tilted_plane_frame();
         let run = DetectorRun::new(&det, det.nms);
         let objects = detect_batch(&[f.rgb()], &run, &engine, &mut Timings::default()).expect("detects");
         let object = &objects[0][0];
@@ -724,7 +724,8 @@ mod tests {
                 rgb.put_pixel(u, v, image::Rgb([255, 255, 255]));
             }
         }
-        let f = Frame::rgbd(rgb, frame().depth().cloned().expect("depth"), camera()).expect("frame");
+        let f = Frame::rgbd(rgb, tilted_plane_frame().depth().cloned().expect("depth"), test_camera())
+            .expect("frame");
         let det = spec("det", ModelRole::Detector, ModelFormat::Yolov8, 320, 320);
         let run = |bias: f64, flip: bool, max_batch: usize| {
             let mut kp = spec("kp", ModelRole::Keypoints, ModelFormat::Simcc, 256, 192);
