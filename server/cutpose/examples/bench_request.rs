@@ -9,7 +9,8 @@
 //! detector (8 GFLOPs, four planted boxes → four targets) and the SimCC-like model
 //! (1.6 GFLOPs per crop, one batch of 4). "ORT" is the time the engine's workers spent inside
 //! `Session::run` during those same requests (the engine's own counter), so the ratio is
-//! measured on exactly the same runs; medians over the iterations.
+//! measured on exactly the same runs; medians over the iterations. `CUTPOSE_BENCH_FRAME=DIR`
+//! takes the frame from `DIR` instead of `examples/frame/`.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -23,6 +24,10 @@ use cutpose_core::engine::Engine;
 use cutpose_core::pipeline::{ModelChoice, PipelineKind};
 use cutpose_engine::{EngineOptions, OrtEngine};
 use tower::ServiceExt;
+
+/// The server's allocator (`src/main.rs`), so that allocation costs are the server's.
+#[global_allocator]
+static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -62,7 +67,10 @@ async fn main() -> anyhow::Result<()> {
     let dynamic: Arc<dyn Engine> = engine.clone();
     service.install(dynamic, catalog);
     let app = router(service, &HttpConfig::default());
-    let frame = root.join("examples/frame");
+    // `CUTPOSE_BENCH_FRAME=DIR`: another frame (rgb.png, depth.png, camera.json), e.g.
+    // scripts/bench_load's noisy one, whose PNGs weigh what a camera's do.
+    let frame =
+        std::env::var_os("CUTPOSE_BENCH_FRAME").map_or_else(|| root.join("examples/frame"), Into::into);
     let parts = vec![
         ("rgb", std::fs::read(frame.join("rgb.png"))?),
         ("depth", std::fs::read(frame.join("depth.png"))?),
