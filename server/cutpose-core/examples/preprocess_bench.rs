@@ -1,6 +1,7 @@
-//! Median time of the two preprocessing steps of one 640×480 tomato frame: the 640×640
-//! letterbox and four 256×192 RTMPose crops (`cargo run --release -p cutpose-core --example
-//! preprocess_bench`).
+//! Time of the two preprocessing steps of one 640×480 tomato frame: the 640×640 letterbox
+//! (scale 1: a conversion) and four 256×192 RTMPose crops, and a 416×416 letterbox of the
+//! same frame (a real resize), min and median of 200 runs each (`cargo run --release -p
+//! cutpose-core --example preprocess_bench`).
 
 use std::time::Instant;
 
@@ -8,7 +9,8 @@ use cutpose_core::formats::Preprocessing;
 use cutpose_core::preprocess::{Crop, Placement, place_into};
 use image::RgbImage;
 
-fn median_ms(mut f: impl FnMut(), n: usize) -> f64 {
+/// Min and median, ms.
+fn median_ms(mut f: impl FnMut(), n: usize) -> (f64, f64) {
     let mut t: Vec<f64> = (0..n)
         .map(|_| {
             let s = Instant::now();
@@ -17,7 +19,7 @@ fn median_ms(mut f: impl FnMut(), n: usize) -> f64 {
         })
         .collect();
     t.sort_by(f64::total_cmp);
-    t[n / 2]
+    (t[0], t[n / 2])
 }
 
 fn main() {
@@ -28,6 +30,12 @@ fn main() {
     let mut out = vec![0.0f32; 3 * 640 * 640];
     let letterbox =
         median_ms(|| place_into(&img, &p, 640, 640, 114.0, Preprocessing::UltralyticsRgb, &mut out), 200);
+    let p416 = Placement::letterbox(640, 480, 416, 416);
+    let mut out416 = vec![0.0f32; 3 * 416 * 416];
+    let small = median_ms(
+        || place_into(&img, &p416, 416, 416, 114.0, Preprocessing::UltralyticsRgb, &mut out416),
+        200,
+    );
     let crops: Vec<Crop> = (0..4)
         .map(|i| {
             Crop::from_box(
@@ -50,5 +58,11 @@ fn main() {
         },
         200,
     );
-    println!("letterbox 640x480 -> 640x640: {letterbox:.3} ms; 4 crops 256x192 (one thread): {warp:.3} ms");
+    for (name, (min, med)) in [
+        ("letterbox 640x480 -> 640x640", letterbox),
+        ("letterbox 640x480 -> 416x416", small),
+        ("4 crops 256x192 (one thread)", warp),
+    ] {
+        println!("{name:<32} min {min:.3} ms, median {med:.3} ms");
+    }
 }

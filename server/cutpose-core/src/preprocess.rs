@@ -374,6 +374,7 @@ pub fn place_into(
     let raw = img.as_raw();
     let stride = w * 3;
     let sc = norm.src_channel;
+    let identity = (rw, rh) == (w, h);
     for_row_bands(out, in_w, in_h, |band_y0, planes| {
         let [p0, p1, p2] = planes;
         let rows = p0.len() / in_w.max(1);
@@ -391,6 +392,22 @@ pub fn place_into(
                 continue;
             }
             let dy = y - y0;
+            for (o, fill) in [(&mut *o0, padded[0]), (&mut *o1, padded[1]), (&mut *o2, padded[2])] {
+                o[..x0].fill(fill);
+                o[x0 + rw..].fill(fill);
+            }
+            let (d0, d1, d2) = (&mut o0[x0..x0 + rw], &mut o1[x0..x0 + rw], &mut o2[x0..x0 + rw]);
+            if identity {
+                // Scale 1 (a 640×480 frame in a 640×640 letterbox): every weight is 2048/0,
+                // so the fixed-point resampling returns each source byte; look it up directly.
+                let src = &raw[dy * stride..(dy + 1) * stride];
+                for (x, p) in src.chunks_exact(3).enumerate() {
+                    d0[x] = lut[0][usize::from(p[sc[0]])];
+                    d1[x] = lut[1][usize::from(p[sc[1]])];
+                    d2[x] = lut[2][usize::from(p[sc[2]])];
+                }
+                continue;
+            }
             let (s0, s1) = (ys.i0[dy], ys.i1[dy]);
             if cache[0].0 != s0 {
                 if cache[1].0 == s0 {
@@ -406,11 +423,6 @@ pub fn place_into(
             }
             let b = ys.w[dy];
             let (top, bottom) = (&cache[0].1, &cache[1].1);
-            for (o, fill) in [(&mut *o0, padded[0]), (&mut *o1, padded[1]), (&mut *o2, padded[2])] {
-                o[..x0].fill(fill);
-                o[x0 + rw..].fill(fill);
-            }
-            let (d0, d1, d2) = (&mut o0[x0..x0 + rw], &mut o1[x0..x0 + rw], &mut o2[x0..x0 + rw]);
             for (x, (t, u)) in top.chunks_exact(3).zip(bottom.chunks_exact(3)).enumerate() {
                 d0[x] = lut[0][fixed_pixel(t[0], u[0], b)];
                 d1[x] = lut[1][fixed_pixel(t[1], u[1], b)];
@@ -556,6 +568,33 @@ mod tests {
         let mut bgr = vec![0.0; 3 * 16];
         place_into(&img, &p, 4, 4, 114.0, Preprocessing::MmdetBgr, &mut bgr);
         assert_eq!(bgr[4], (51.0f32 - 103.53) / 57.375);
+    }
+
+    #[test]
+    fn letterbox_at_scale_one_is_the_lookup_of_each_byte_and_equals_resize() {
+        let (w, h) = (8, 6);
+        let img = RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([(x * 31 + y) as u8, (y * 43) as u8, (x * y * 7) as u8])
+        });
+        let p = Placement::letterbox(8, 6, 8, 8);
+        assert_eq!((p.offset, p.resized), ((0, 1), (8, 6)));
+        let mut out = vec![0.0; 3 * 64];
+        place_into(&img, &p, 8, 8, 114.0, Preprocessing::MmdetBgr, &mut out);
+        // The general fixed-point path, as resize_linear_u8 runs it, gives the same bytes.
+        assert_eq!(resize_linear_u8(&img, 8, 6), img);
+        let norm = Norm::new(Preprocessing::MmdetBgr);
+        for c in 0..3 {
+            for y in 0..8 {
+                for x in 0..8 {
+                    let want = if (1..7).contains(&y) {
+                        norm.exact(c, f32::from(img.get_pixel(x as u32, y as u32 - 1)[2 - c]))
+                    } else {
+                        norm.exact(c, 114.0)
+                    };
+                    assert_eq!(out[c * 64 + y * 8 + x], want, "channel {c} at ({x}, {y})");
+                }
+            }
+        }
     }
 
     #[test]

@@ -63,8 +63,11 @@ fn with_zune(bytes: &[u8]) -> Vec<u16> {
     }
 }
 
+/// A decoder under test: PNG bytes to samples (8-bit values widened, 16-bit as they are).
+type Decode = fn(&[u8]) -> Vec<u16>;
+
 /// Time of one decode, ms (the output is kept alive past the clock).
-fn time(f: fn(&[u8]) -> Vec<u16>, bytes: &[u8]) -> f64 {
+fn time(f: Decode, bytes: &[u8]) -> f64 {
     let t = Instant::now();
     let out = f(bytes);
     let ms = t.elapsed().as_secs_f64() * 1e3;
@@ -75,7 +78,7 @@ fn time(f: fn(&[u8]) -> Vec<u16>, bytes: &[u8]) -> f64 {
 fn main() {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "examples/frame".into()));
     let rounds: usize = std::env::args().nth(2).and_then(|a| a.parse().ok()).unwrap_or(50);
-    let decoders: [(&str, fn(&[u8]) -> Vec<u16>); 4] = [
+    let decoders: [(&str, Decode); 4] = [
         ("image 0.25", with_image),
         ("png 0.18 alone", with_png),
         ("png, no CRC", with_png_unchecked),

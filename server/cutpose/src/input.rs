@@ -58,7 +58,7 @@ pub fn decode_rgb(bytes: &[u8]) -> Result<RgbImage, ServiceError> {
     if img.width() == 0 || img.height() == 0 {
         return Err(ServiceError::Invalid("part 'rgb' has zero size".to_string()));
     }
-    Ok(img.to_rgb8())
+    Ok(img.into_rgb8())
 }
 
 /// How a raw (undecoded) colour part is laid out: rows of `step` bytes, `height` rows,
