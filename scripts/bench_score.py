@@ -21,9 +21,11 @@ decoding, resize and warpAffine (C code, like cutpose's Rust), numpy for the res
 onnxruntime for the models. Both sides use the same ONNX Runtime settings: the default
 intra-op thread count (one per core), intra-op spinning off
 (`session.intra_op.allow_spinning = 0`, cutpose's default), sequential execution, all
-graph optimisations. cutpose additionally batches 8 frames per detector run and decodes
-frames on other threads while the models run; the loop runs one frame at a time, as a
-plain loop does.
+graph optimisations. cutpose additionally batches 8 frames per detector run, decodes
+frames on other threads while the models run and keeps one batch in flight per core (its
+default engine plan's one-thread sessions run them side by side; `--batches-in-flight 1`
+is measured too, the previous behaviour); the loop runs one frame at a time, as a plain
+loop does. Peak RSS is each process's `ru_maxrss`.
 """
 
 from __future__ import annotations
@@ -331,13 +333,29 @@ def make_frames(dst: Path, n: int) -> None:
         cv2.imwrite(str(dst / f"f{i:03d}_depth.png"), d)
 
 
-def timed(cmd: list[str], env=None) -> tuple[float, str]:
-    t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - t0
-    if p.returncode != 0:
-        sys.exit(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stdout}\n{p.stderr}")
-    return wall, p.stdout
+def timed(cmd: list[str], env=None) -> tuple[float, str, float]:
+    """Wall seconds, stdout and peak resident memory (MB, the child's ru_maxrss) of `cmd`."""
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        t0 = time.perf_counter()
+        p = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, env=env)
+        _, status, usage = os.wait4(p.pid, 0)  # reaped here, with its rusage
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        stdout = out.read()
+        if p.returncode != 0:
+            sys.exit(f"{' '.join(cmd)} failed ({p.returncode}):\n{stdout}\n{err.read()}")
+    return wall, stdout, usage.ru_maxrss / 1024
+
+
+# cutpose runs of each round: key, extra flags. The first is the default; "fixed" re-runs it
+# on the finished folder (load, warm-up, outputs, no frames).
+CUTPOSE_RUNS = (
+    ("cutpose", []),
+    ("cutpose_1lane", ["--batches-in-flight", "1"]),
+    ("cutpose_b1", ["--batch", "1"]),
+)
 
 
 def compare(args) -> int:
@@ -349,55 +367,60 @@ def compare(args) -> int:
         src = work / "frames"
         make_frames(src, args.frames)
         env = dict(os.environ, CUTPOSE_LOG="warn")
-        runs: dict[str, list[float]] = {"cutpose": [], "cutpose_fixed": [], "cutpose_b1": [], "python": [],
-                                        "python_loop": []}
+        keys = [k for k, _ in CUTPOSE_RUNS] + ["cutpose_fixed", "python", "python_loop"]
+        runs: dict[str, list[float]] = {k: [] for k in keys}
+        rss: dict[str, list[float]] = {k: [] for k in keys}
         for rep in range(args.repeats):
-            for batch, key in ((8, "cutpose"), (1, "cutpose_b1")):
-                out = work / f"cutpose-{batch}-{rep}"
-                cmd = [str(binary), "score", str(src), "--models", str(args.models), "--out", str(out),
-                       "--batch", str(batch)]
-                wall, _ = timed(cmd, env)
+            for key, flags in CUTPOSE_RUNS:
+                out = work / f"{key}-{rep}"
+                cmd = [str(binary), "score", str(src), "--models", str(args.models), "--out", str(out), *flags]
+                wall, _, peak = timed(cmd, env)
                 runs[key].append(wall)
-                if batch == 8:
-                    # Same command on the finished folder: load, warm-up, outputs, no frames.
-                    fixed, _ = timed(cmd, env)
+                rss[key].append(peak)
+                if key == "cutpose":
+                    fixed, _, _ = timed(cmd, env)
                     runs["cutpose_fixed"].append(fixed)
             out = work / f"python-{rep}"
-            wall, stdout = timed([sys.executable, __file__, "loop", str(src), "--models", str(args.models),
-                                  "--out", str(out), "--json"])
+            wall, stdout, peak = timed([sys.executable, __file__, "loop", str(src), "--models", str(args.models),
+                                        "--out", str(out), "--json"])
             runs["python"].append(wall)
+            rss["python"].append(peak)
             runs["python_loop"].append(json.loads(stdout.strip().splitlines()[-1])["loop_s"])
-        check_same_targets(work / "cutpose-8-0" / "frames.jsonl", work / "python-0" / "frames.jsonl")
+        check_same_targets(work / "cutpose-0" / "frames.jsonl", work / "python-0" / "frames.jsonl")
         n = args.frames
         print(f"{n} frames 640x480, models {args.models}, {args.repeats} runs of each, interleaved; load average "
               f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        labels = {
+            "cutpose": "cutpose score (default)",
+            "cutpose_1lane": "cutpose score --batches-in-flight 1",
+            "cutpose_b1": "cutpose score --batch 1",
+        }
         # On a shared machine the best run is the one least disturbed; the median says how
         # disturbed the runs were. Both are printed.
         for label, pick in (("best", min), ("median", statistics.median)):
             t = {k: pick(v) for k, v in runs.items()}
-            rows = [
-                ("cutpose score (--batch 8, default)", n / t["cutpose"],
-                 n / max(t["cutpose"] - t["cutpose_fixed"], 1e-9)),
-                ("cutpose score --batch 1", n / t["cutpose_b1"], n / max(t["cutpose_b1"] - t["cutpose_fixed"], 1e-9)),
-                ("Python loop (onnxruntime + numpy + cv2)", n / t["python"], n / t["python_loop"]),
-            ]
-            print(f"{label + ' of ' + str(args.repeats):42}{'end to end':>14}{'steady state':>16}")
-            for name, e2e, steady in rows:
-                print(f"  {name:40}{e2e:>10.2f} im/s{steady:>12.2f} im/s")
-            print(f"  ratio cutpose / Python: end to end {rows[0][1] / rows[2][1]:.2f}x, steady state "
-                  f"{rows[0][2] / rows[2][2]:.2f}x (--batch 1: {rows[1][1] / rows[2][1]:.2f}x, "
-                  f"{rows[1][2] / rows[2][2]:.2f}x)")
+            fixed = t["cutpose_fixed"]
+            rows = [(labels[k], n / t[k], n / max(t[k] - fixed, 1e-9), statistics.median(rss[k])) for k, _ in CUTPOSE_RUNS]
+            rows.append(("Python loop (onnxruntime + numpy + cv2)", n / t["python"], n / t["python_loop"],
+                         statistics.median(rss["python"])))
+            print(f"{label + ' of ' + str(args.repeats):44}{'end to end':>14}{'steady state':>16}{'peak RSS':>12}")
+            for name, e2e, steady, mb in rows:
+                print(f"  {name:42}{e2e:>10.2f} im/s{steady:>12.2f} im/s{mb:>9.0f} MB")
+            py = rows[-1]
+            print("  ratio to Python: " + "; ".join(
+                f"{name}: {e2e / py[1]:.2f}x end to end, {steady / py[2]:.2f}x steady" for name, e2e, steady, _ in rows[:-1]))
         # Each round runs cutpose and the loop back to back, so they share most of the
         # disturbance: the per-round ratio is steadier than a ratio of two summaries.
-        paired = [p / c for p, c in zip(runs["python"], runs["cutpose"])]
-        paired_b1 = [p / c for p, c in zip(runs["python"], runs["cutpose_b1"])]
-        print(f"per-round ratio cutpose / Python, end to end: median {statistics.median(paired):.2f}x "
-              f"(rounds {', '.join(f'{r:.2f}' for r in paired)}); --batch 1: median "
-              f"{statistics.median(paired_b1):.2f}x")
+        for key, _ in CUTPOSE_RUNS:
+            paired = [p / c for p, c in zip(runs["python"], runs[key])]
+            print(f"per-round ratio {labels[key]} / Python, end to end: median {statistics.median(paired):.2f}x "
+                  f"(rounds {', '.join(f'{r:.2f}' for r in paired)})")
         print("end to end: frames / process wall time (start, model load, warm-up, scoring, outputs);")
         print("steady state: cutpose frames / (wall - wall of a re-run on the finished folder, which loads "
               "and warms up the models and scores nothing); Python frames / its loop time")
+        print("peak RSS: the process's ru_maxrss, median over the rounds")
         print("raw seconds: " + json.dumps({k: [round(x, 3) for x in v] for k, v in runs.items()}))
+        print("raw peak RSS MB: " + json.dumps({k: [round(x) for x in v] for k, v in rss.items() if v}))
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

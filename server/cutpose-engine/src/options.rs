@@ -131,6 +131,15 @@ impl SessionPlan {
         }
     }
 
+    /// Runs of one model in progress at once while several wait (adaptive: the one-thread
+    /// sessions; fixed: the workers): how many batches a caller should keep in flight.
+    pub fn side_by_side(&self) -> usize {
+        match *self {
+            SessionPlan::Fixed { workers, .. } => workers.max(1),
+            SessionPlan::Adaptive { cores } => cores,
+        }
+    }
+
     /// Sessions per model in all.
     pub fn sessions(&self) -> usize {
         match *self {
@@ -147,6 +156,17 @@ impl EngineOptions {
     pub fn session_plan(&self) -> SessionPlan {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         self.session_plan_for(cores)
+    }
+
+    /// These options for a caller that keeps a run per core in flight all the time (`score`):
+    /// the adaptive plan's wide session would only take the rare run that finds the engine
+    /// idle and hold a copy of every model for it, so the default becomes one one-thread
+    /// session per core; explicit `--workers` / `--intra-threads` and accelerators are kept.
+    pub fn for_throughput(mut self) -> Self {
+        if let SessionPlan::Adaptive { cores } = self.session_plan() {
+            (self.workers, self.intra_threads) = (cores, 1);
+        }
+        self
     }
 
     /// [`EngineOptions::session_plan`] on a machine with `cores` cores.
@@ -178,12 +198,24 @@ mod tests {
         let d = EngineOptions::default();
         assert_eq!(d.session_plan_for(4), SessionPlan::Adaptive { cores: 4 });
         assert_eq!(d.session_plan_for(4).sessions(), 5);
+        assert_eq!(d.session_plan_for(4).side_by_side(), 4);
         assert_eq!(d.session_plan_for(1), SessionPlan::Fixed { workers: 1, intra_threads: 0 });
         let fixed = EngineOptions { workers: 2, intra_threads: 1, ..d.clone() };
         assert_eq!(fixed.session_plan_for(4), SessionPlan::Fixed { workers: 2, intra_threads: 1 });
+        assert_eq!(fixed.session_plan_for(4).side_by_side(), 2);
         let threads_only = EngineOptions { intra_threads: 2, ..d.clone() };
         assert_eq!(threads_only.session_plan_for(4), SessionPlan::Fixed { workers: 1, intra_threads: 2 });
-        let cuda = EngineOptions { provider: Provider::Cuda, ..d };
+        let cuda = EngineOptions { provider: Provider::Cuda, ..d.clone() };
         assert_eq!(cuda.session_plan_for(4), SessionPlan::Fixed { workers: 1, intra_threads: 0 });
+        // For throughput: one-thread sessions, one per core, where the plan would adapt.
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let batch = d.clone().for_throughput();
+        if cores > 1 {
+            assert_eq!(batch.session_plan(), SessionPlan::Fixed { workers: cores, intra_threads: 1 });
+        } else {
+            assert_eq!(batch.session_plan(), d.session_plan());
+        }
+        assert_eq!(fixed.clone().for_throughput().session_plan(), fixed.session_plan());
+        assert_eq!(cuda.clone().for_throughput().session_plan(), cuda.session_plan());
     }
 }

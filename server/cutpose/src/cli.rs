@@ -199,6 +199,11 @@ pub struct ScoreArgs {
     /// Images per batch.
     #[arg(long, env = "CUTPOSE_BATCH", default_value_t = 8)]
     pub batch: usize,
+    /// Batches in the pipeline at once; 0 (the default): as many as the engine runs side by
+    /// side (`--workers`; without engine flags `score` opens one one-thread session per core
+    /// and keeps a batch on each).
+    #[arg(long, env = "CUTPOSE_BATCHES_IN_FLIGHT", default_value_t = 0)]
+    pub batches_in_flight: usize,
     /// Frame rate of the sequence, Hz: frames in key order are taken 1/fps apart when
     /// `tracks.csv` follows targets across frames (tracking, grape selection, low-pass).
     #[arg(long, env = "CUTPOSE_FPS", default_value_t = 30.0)]

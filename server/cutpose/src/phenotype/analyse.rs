@@ -96,7 +96,7 @@ pub fn run_pass(
     let done: HashSet<String> = done.into_iter().map(|r| r.image).collect();
     let todo: Vec<&RowFile> = files.iter().filter(|f| !done.contains(&f.frame.key)).collect();
     bar.inc((files.len() - todo.len()) as u64);
-    let (tx, rx) = batches::decoded_queue::<RowFile>(batch);
+    let (tx, rx) = batches::decoded_queue::<RowFile>(batch, 1);
     let mut stats = PassStats::default();
     let mut timings = Timings::default();
     std::thread::scope(|scope| -> anyhow::Result<()> {

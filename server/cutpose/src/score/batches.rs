@@ -17,10 +17,10 @@ pub fn decoders() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 
-/// The queue a batch takes decoded frames from: room for two batches, so the decoders
-/// stay a batch ahead of the engine without holding the whole run in memory.
-pub fn decoded_queue<M>(batch: usize) -> (Sender<Decoded<M>>, Receiver<Decoded<M>>) {
-    crossbeam_channel::bounded(batch.max(1) * 2)
+/// The queue batches take decoded frames from: room for two batches per lane, so the
+/// decoders stay a batch ahead of the engine without holding the whole run in memory.
+pub fn decoded_queue<M>(batch: usize, lanes: usize) -> (Sender<Decoded<M>>, Receiver<Decoded<M>>) {
+    crossbeam_channel::bounded(batch.max(1) * 2 * lanes.max(1))
 }
 
 /// `items` as a closed work queue, taken in order by [`spawn_decoders`].
@@ -86,6 +86,87 @@ pub fn for_each_batch<M, R>(
     flush(&mut pending)
 }
 
+/// What a lane of [`for_each_batch_in_lanes`] hands back: one item, or the error that
+/// stopped it.
+enum LaneOut<M, R> {
+    Item(M, Result<(Frame, Option<R>), String>),
+    Failed(anyhow::Error),
+}
+
+/// Takes up to `batch` items of `rx`, waiting for each; empty once `rx` is empty and closed.
+fn take_batch<M>(rx: &Receiver<Decoded<M>>, batch: usize) -> Vec<Decoded<M>> {
+    let mut pending = Vec::with_capacity(batch);
+    while pending.len() < batch {
+        match rx.recv() {
+            Ok(item) => pending.push(item),
+            Err(_) => break,
+        }
+    }
+    pending
+}
+
+/// [`for_each_batch`] with `lanes` batches in flight side by side: each lane (a thread)
+/// takes the next `batch` decoded frames and runs `infer` on them, so that an engine with a
+/// session per core runs several batches at once instead of one batch after another; `each`
+/// runs on the calling thread, in the order the batches finish (items of one batch in
+/// arrival order). One lane is [`for_each_batch`].
+pub fn for_each_batch_in_lanes<M, R>(
+    rx: Receiver<Decoded<M>>,
+    batch: usize,
+    lanes: usize,
+    infer: impl Fn(&[&Frame]) -> anyhow::Result<Vec<R>> + Sync,
+    mut each: impl FnMut(M, Result<(Frame, Option<R>), String>) -> anyhow::Result<()>,
+) -> anyhow::Result<()>
+where
+    M: Send,
+    R: Send,
+{
+    let (batch, lanes) = (batch.max(1), lanes.max(1));
+    if lanes == 1 {
+        return for_each_batch(rx, batch, infer, each);
+    }
+    std::thread::scope(|scope| {
+        let (out_tx, out_rx) = crossbeam_channel::bounded::<LaneOut<M, R>>(batch * lanes);
+        for _ in 0..lanes {
+            let (rx, out_tx, infer) = (rx.clone(), out_tx.clone(), &infer);
+            scope.spawn(move || {
+                loop {
+                    let pending = take_batch(&rx, batch);
+                    if pending.is_empty() {
+                        return;
+                    }
+                    let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
+                    let results = if ok.is_empty() { Ok(Vec::new()) } else { infer(&ok) };
+                    let mut results = match results {
+                        Ok(r) => r.into_iter(),
+                        Err(e) => {
+                            let _ = out_tx.send(LaneOut::Failed(e));
+                            return;
+                        }
+                    };
+                    for (meta, frame) in pending {
+                        let item = LaneOut::Item(meta, frame.map(|f| (f, results.next())));
+                        if out_tx.send(item).is_err() {
+                            return; // the caller has stopped
+                        }
+                    }
+                }
+            });
+        }
+        // The lanes hold the only senders and receivers now: the loop below ends when every
+        // lane has, and a lane stops (dropping its receiver, which stops the decoders)
+        // when the caller has gone.
+        drop((out_tx, rx));
+        for out in out_rx {
+            match out {
+                LaneOut::Item(meta, item) => each(meta, item)?,
+                LaneOut::Failed(e) => return Err(e),
+            }
+        }
+        Ok(())
+    })
+}
+
 /// A progress bar of `len` items drawn on stderr when stdout is a terminal (hidden
 /// otherwise, so logs and pipes stay clean), `{prefix}` first when `prefix` is given.
 pub fn progress_bar(len: usize, prefix: Option<&str>) -> ProgressBar {
@@ -126,7 +207,7 @@ mod tests {
 
     #[test]
     fn batches_take_every_item_in_order_and_skip_failed_frames_in_infer() {
-        let (tx, rx) = decoded_queue::<u32>(2);
+        let (tx, rx) = decoded_queue::<u32>(2, 1);
         std::thread::scope(|scope| {
             spawn_decoders(scope, work_queue(1..=5u32), 1, tx, |i| {
                 (i, if i == 3 { Err(format!("bad {i}")) } else { Ok(frame(i)) })
@@ -159,5 +240,63 @@ mod tests {
                 ]
             );
         });
+    }
+
+    #[test]
+    fn lanes_run_batches_side_by_side_and_keep_each_result_with_its_frame() {
+        let (tx, rx) = decoded_queue::<u32>(2, 2);
+        // The first batch to reach `infer` waits for a second one to enter: only lanes side
+        // by side get past it (a generous deadline turns a wrong answer into a failure
+        // instead of a hang).
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::SeqCst};
+        let (entered, overlapped) = (AtomicUsize::new(0), AtomicBool::new(false));
+        let mut seen = Vec::new();
+        std::thread::scope(|scope| {
+            spawn_decoders(scope, work_queue(1..=9u32), 2, tx, |i| {
+                (i, if i == 3 { Err(format!("bad {i}")) } else { Ok(frame(i)) })
+            });
+            for_each_batch_in_lanes(
+                rx,
+                2,
+                2,
+                |frames| {
+                    if entered.fetch_add(1, SeqCst) == 0 {
+                        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+                        while entered.load(SeqCst) < 2 && std::time::Instant::now() < deadline {
+                            std::thread::sleep(std::time::Duration::from_millis(1));
+                        }
+                        overlapped.store(entered.load(SeqCst) >= 2, SeqCst);
+                    }
+                    Ok(frames.iter().map(|f| f.width() * 10).collect())
+                },
+                |i, item| {
+                    seen.push((i, item.map(|(f, r)| (f.width(), r))));
+                    Ok(())
+                },
+            )
+            .unwrap();
+        });
+        assert!(overlapped.into_inner(), "no two batches were in infer at once");
+        seen.sort_by_key(|(i, _)| *i);
+        let want: Vec<_> = (1..=9u32)
+            .map(|i| (i, if i == 3 { Err(format!("bad {i}")) } else { Ok((i, Some(i * 10))) }))
+            .collect();
+        assert_eq!(seen, want);
+    }
+
+    #[test]
+    fn a_failing_lane_stops_the_run_with_its_error() {
+        let (tx, rx) = decoded_queue::<u32>(1, 2);
+        let result = std::thread::scope(|scope| {
+            spawn_decoders(scope, work_queue(1..=20u32), 1, tx, |i| (i, Ok(frame(i))));
+            for_each_batch_in_lanes(
+                rx,
+                1,
+                2,
+                |frames| if frames[0].width() == 5 { anyhow::bail!("engine failed") } else { Ok(vec![0u32]) },
+                |_, _| Ok(()),
+            )
+        });
+        assert_eq!(result.unwrap_err().to_string(), "engine failed");
     }
 }

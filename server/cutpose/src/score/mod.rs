@@ -19,7 +19,9 @@
 //! - [`shard`] — `--shard I/N` (which frames) and `score merge` (the union of the shards).
 //!
 //! Decoding runs on one thread per core feeding a bounded queue; the pipeline takes up to
-//! `--batch` decoded frames at a time so each model runs once per batch.
+//! `--batch` decoded frames at a time so each model runs once per batch, with as many
+//! batches in flight as the engine runs side by side (one per core by default), so that
+//! its one-thread sessions all have work.
 
 pub mod annotate;
 pub mod batches;
@@ -209,7 +211,8 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     let done_keys: HashSet<String> = done.iter().map(|r| r.frame.clone()).collect();
     let todo = keys.iter().filter(|k| !done_keys.contains(**k)).count();
 
-    let opts = crate::serve::engine_options(&args.engine, ort_lib)?;
+    // Batches side by side keep every session busy: one one-thread session per core.
+    let opts = crate::serve::engine_options(&args.engine, ort_lib)?.for_throughput();
     let (engine, catalog) = crate::serve::load(&args.models, &opts)?;
     let pipeline = Pipeline::resolve(&catalog, args.pipeline, args.conf)?;
     if let Some(s) = args.shard {
@@ -219,8 +222,13 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
 
     let bar = batches::progress_bar(keys.len(), None);
     bar.set_position((keys.len() - todo) as u64);
+    // As many batches in flight as the engine runs side by side (one per core by default).
+    let lanes = match args.batches_in_flight {
+        0 => opts.session_plan().side_by_side(),
+        n => n,
+    };
     let scoring =
-        Scoring { pipeline: &pipeline, engine: &engine, images_dir: images_dir.as_deref(), bar: &bar };
+        Scoring { pipeline: &pipeline, engine: &engine, lanes, images_dir: images_dir.as_deref(), bar: &bar };
     let counts = scoring.score(&frames, &done_keys, &mut journal, args.batch)?;
     bar.finish_and_clear();
 
@@ -260,6 +268,8 @@ fn open_source(args: &ScoreArgs) -> anyhow::Result<(Input, usize)> {
 struct Scoring<'a> {
     pipeline: &'a Pipeline<'a>,
     engine: &'a OrtEngine,
+    /// Batches in flight at once ([`batches::for_each_batch_in_lanes`]).
+    lanes: usize,
     images_dir: Option<&'a Path>,
     bar: &'a ProgressBar,
 }
@@ -275,7 +285,8 @@ struct PassCounts {
 
 impl Scoring<'_> {
     /// Scores every frame of `frames` not in `done`, decoded on every core and `batch` at a
-    /// time through the pipeline, each appended to `journal` as it is done.
+    /// time through the pipeline (`lanes` batches side by side), each appended to `journal`
+    /// as it is done.
     fn score(
         &self,
         frames: &Input,
@@ -283,15 +294,15 @@ impl Scoring<'_> {
         journal: &mut Journal<FrameRecord>,
         batch: usize,
     ) -> anyhow::Result<PassCounts> {
-        let (tx, rx) = batches::decoded_queue::<FrameMeta>(batch);
+        let (tx, rx) = batches::decoded_queue::<FrameMeta>(batch, self.lanes);
         let mut counts = PassCounts::default();
-        let mut timings = Timings::default();
         std::thread::scope(|scope| -> anyhow::Result<()> {
             let reader = frames.spawn(scope, done, batches::decoders(), tx);
-            batches::for_each_batch(
+            batches::for_each_batch_in_lanes(
                 rx,
                 batch,
-                |ok| self.pipeline.run(ok, self.engine, &mut timings),
+                self.lanes,
+                |ok| self.pipeline.run(ok, self.engine, &mut Timings::default()),
                 |meta, frame| {
                     journal.append(&self.record(meta, frame, &mut counts)?)?;
                     self.bar.inc(1);
