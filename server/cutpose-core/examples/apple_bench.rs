@@ -1,13 +1,16 @@
 //! Pipeline P3's fruit model and obstacle map on rendered apple scenes
 //! (`tests/common/apple_scene.rs`): timing, and with `--accuracy` the accuracy table.
 //!
-//! `cargo run --release -p cutpose-core --example apple_bench` times, on one core (CPU
-//! time from `/proc/self/stat` where available, so a loaded machine's time slicing does not
-//! count):
-//! - the sphere Hough transform and the grasp on 2,000 points (a fruit at 0.3–0.4 m,
-//!   downsampled), and the whole fruit model from the raw mask points;
-//! - the obstacle octree of a 640×480 frame, once with the scene's branch and leaf pixels,
-//!   once with every pixel an obstacle (the worst case).
+//! `taskset -c 1 target/release/examples/apple_bench` (after `cargo build --release -p
+//! cutpose-core --example apple_bench`) times, on one core, in thread CPU time
+//! (`CLOCK_THREAD_CPUTIME_ID`: a loaded machine's time slicing does not count) beside wall
+//! time, each the median of 9 blocks of repetitions:
+//! - the sphere Hough transform on the points of a fruit at 0.3–0.4 m (2 mm voxels, cap
+//!   2,000) and on exactly 2,000 of them, and the grasp;
+//! - the whole fruit model from the raw mask points, with the default 3 mm voxels and with
+//!   voxels fine enough that the Hough transform gets 2,000 points;
+//! - the obstacle octree of a 640×480 frame: the scene's branch and leaf pixels, every pixel
+//!   of the scene an obstacle, and every pixel an obstacle with valid depth (the worst case).
 //!
 //! `-- --accuracy [SCENES]` prints, per distance bin (the seed's 0.3–0.5, 0.5–0.7, 0.7–0.9
 //! m) and occlusion (0, 20, 40, 60 %), at 1 % depth noise with holes, the share of fruit
@@ -143,60 +146,121 @@ fn accuracy(scenes: u64, dilate: usize) {
     }
 }
 
-/// This process's CPU time (user + system), milliseconds, from `/proc/self/stat` (clock
-/// ticks of 10 ms: callers time hundreds of milliseconds at once); `None` off Linux.
-fn cpu_ms() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let rest = stat.rsplit_once(')')?.1;
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks * 10.0)
+/// CPU time of this thread, ms (`CLOCK_THREAD_CPUTIME_ID`): unlike wall time, not moved by
+/// other processes' turns on the core.
+fn thread_cpu_ms() -> f64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    t.tv_sec as f64 * 1e3 + t.tv_nsec as f64 * 1e-6
 }
 
-/// Milliseconds per call of `f`: CPU time where the OS reports it (a shared, loaded machine
-/// slices wall time between processes; CPU time is what one core spends), else wall time.
-fn time_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> f64 {
-    let (start, cpu0) = (Instant::now(), cpu_ms());
-    for _ in 0..reps {
-        std::hint::black_box(f());
+/// Repetition blocks per figure; each figure is the median block.
+const BLOCKS: usize = 9;
+
+/// Milliseconds per call of `f`, `(thread CPU, wall)`: the median over [`BLOCKS`] blocks of
+/// `reps` calls (after one warm-up call).
+fn time_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
+    std::hint::black_box(f());
+    let (mut cpu, mut wall) = (Vec::with_capacity(BLOCKS), Vec::with_capacity(BLOCKS));
+    for _ in 0..BLOCKS {
+        let (start, cpu0) = (Instant::now(), thread_cpu_ms());
+        for _ in 0..reps {
+            std::hint::black_box(f());
+        }
+        cpu.push((thread_cpu_ms() - cpu0) / reps as f64);
+        wall.push(start.elapsed().as_secs_f64() * 1e3 / reps as f64);
     }
-    match (cpu0, cpu_ms()) {
-        (Some(a), Some(b)) => (b - a) / reps as f64,
-        _ => start.elapsed().as_secs_f64() * 1e3 / reps as f64,
+    (median(&mut cpu), median(&mut wall))
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Sums of `(thread CPU, wall)` milliseconds over fruit.
+#[derive(Default, Clone, Copy)]
+struct Sum(f64, f64);
+
+impl Sum {
+    fn add(&mut self, t: (f64, f64)) {
+        self.0 += t.0;
+        self.1 += t.1;
     }
+}
+
+/// `n` points of `pts` at an even stride (all of them when fewer).
+fn exactly(pts: &[Point3<f64>], n: usize) -> Vec<Point3<f64>> {
+    if pts.len() <= n {
+        return pts.to_vec();
+    }
+    (0..n).map(|i| pts[i * pts.len() / n]).collect()
+}
+
+/// One benchmark line: `label`, thread CPU and wall milliseconds.
+fn line(label: &str, cpu: f64, wall: f64) {
+    println!("| {label} | {cpu:.3} | {wall:.3} |");
 }
 
 fn bench() {
     let params = AppleParams::default();
     let noise = DepthNoise::realsense(1.0);
-    let (mut hough, mut grasp, mut model, mut n_pts, mut n_raw) = (0.0, 0.0, 0.0, 0, 0);
+    let (mut hough, mut hough2k, mut grasp, mut model, mut model2k) =
+        (Sum::default(), Sum::default(), Sum::default(), Sum::default(), Sum::default());
+    let (mut n_pts, mut n_2k, mut n_raw, mut n_model) = (0, 0, 0, 0);
     let fruits = 20u64;
+    // The whole model with its voxel grid fine enough that the Hough transform gets its cap
+    // of 2,000 points.
+    let params2k = AppleParams { voxel_m: 0.0015, ..params.clone() };
     for s in 0..fruits {
         let spec = AppleSpec { depth_m: (0.3, 0.4), occlusion: 0.2 * (s % 3) as f64, ..AppleSpec::default() };
         let sc = AppleScene::generate(77 + s, &spec);
         let depth = sc.depth(&noise, s);
         let raw = points_under_mask(&depth, &sc.camera, sc.mask.iter().copied(), 0.1, 3.0);
         let clean = denoise_by_centroid(&raw, &params);
-        // 2,000 points: the voxel grid, then the stride cap.
+        // As before: the 2 mm voxel grid, then the stride cap (fewer than 2,000 here).
         let pts = voxel_downsample(&clean, 0.002, 2000);
+        // Exactly 2,000 points: a 1 mm voxel grid, then an even stride.
+        let pts2k = exactly(&voxel_downsample(&clean, 0.001, usize::MAX), 2000);
         let hp = params.hough_params();
-        hough += time_ms(40, || sphere_hough(&pts, &hp));
+        hough.add(time_ms(10, || sphere_hough(&pts, &hp)));
+        hough2k.add(time_ms(10, || sphere_hough(&pts2k, &hp)));
         let sphere = sphere_hough(&pts, &hp).expect("sphere").sphere;
         let on = on_sphere(&raw, &sphere, 0.01);
-        grasp +=
-            time_ms(20, || grasp_orientation(&on, &sphere, params.grasp_weighting, params.max_angle_rad));
-        model += time_ms(20, || model_fruit(&raw, &params));
+        grasp.add(time_ms(10, || {
+            grasp_orientation(&on, &sphere, params.grasp_weighting, params.max_angle_rad)
+        }));
+        model.add(time_ms(5, || model_fruit(&raw, &params)));
+        model2k.add(time_ms(5, || model_fruit(&raw, &params2k)));
         n_pts += pts.len();
+        n_2k += pts2k.len();
         n_raw += raw.len();
+        n_model += model_fruit(&raw, &params).map_or(0, |m| m.hough.points);
     }
     let k = fruits as f64;
-    println!("fruit ({} fruit at 0.3–0.4 m, 0–40 % occlusion, 1 % noise):", fruits);
-    println!("  sphere Hough on {:.0} points: {:.3} ms", n_pts as f64 / k, hough / k);
-    println!("  grasp (remap + centroid) on the mask's pixels: {:.3} ms", grasp / k);
-    println!(
-        "  whole fruit model from {:.0} mask points (denoise, checks, downsample, Hough, refine, grasp): {:.3} ms",
-        n_raw as f64 / k,
-        model / k
+    let avg = |n: usize| n as f64 / k;
+    println!("fruit: {fruits} fruit at 0.3–0.4 m, 0–40 % occlusion, 1 % noise; median of {BLOCKS} blocks");
+    println!("| stage | thread CPU ms | wall ms |");
+    println!("|---|---:|---:|");
+    line(
+        &format!("sphere Hough, {:.0} points (2 mm voxels, cap 2,000)", avg(n_pts)),
+        hough.0 / k,
+        hough.1 / k,
+    );
+    line(&format!("sphere Hough, {:.0} points (exactly 2,000)", avg(n_2k)), hough2k.0 / k, hough2k.1 / k);
+    line("grasp (remap + centroid) on the mask's pixels", grasp.0 / k, grasp.1 / k);
+    line(
+        &format!(
+            "whole fruit model, {:.0} mask points, Hough on {:.0} (default 3 mm voxels)",
+            avg(n_raw),
+            avg(n_model)
+        ),
+        model.0 / k,
+        model.1 / k,
+    );
+    line(
+        &format!("whole fruit model, {:.0} mask points, Hough on 2,000 (1.5 mm voxels)", avg(n_raw)),
+        model2k.0 / k,
+        model2k.1 / k,
     );
 
     let spec = AppleSpec { depth_m: (0.4, 0.6), occlusion: 0.2, full_frame: true, ..AppleSpec::default() };
@@ -206,14 +270,29 @@ fn bench() {
     let l = ObstacleLabels { labels: &sc.labels, classes: &[BRANCH, LEAF] };
     let op = OctreeParams::default();
     let n_obs = sc.labels.iter().filter(|c| **c == BRANCH || **c == LEAF).count();
-    let t = time_ms(100, || obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op));
+    let (cpu, wall) = time_ms(20, || obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op));
     let boxes = obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op).len();
-    println!("octree, 640×480 frame, {n_obs} branch/leaf pixels: {t:.3} ms ({boxes} boxes)");
+    line(&format!("octree, 640×480 frame, {n_obs} branch/leaf pixels ({boxes} boxes)"), cpu, wall);
     let all = vec![BRANCH; sc.labels.len()];
     let l = ObstacleLabels { labels: &all, classes: &[BRANCH] };
-    let t = time_ms(50, || obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op));
+    let n_valid = depth.as_slice().iter().filter(|z| **z > 0.0 && **z <= 3.0).count();
+    let (cpu, wall) = time_ms(10, || obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op));
     let boxes = obstacle_boxes(&depth, &sc.camera, &l, &[fruit], &op).len();
-    println!("octree, 640×480 frame, every pixel an obstacle: {t:.3} ms ({boxes} boxes)");
+    line(
+        &format!("octree, 640×480 frame, every pixel an obstacle ({n_valid} with depth, {boxes} boxes)"),
+        cpu,
+        wall,
+    );
+    // The worst case proper: every pixel an obstacle with valid depth (a wall at 0.8 m).
+    let wall_depth =
+        cutpose_core::depth::DepthImage::from_metres(640, 480, vec![0.8; 640 * 480]).expect("size");
+    let (cpu, wall) = time_ms(10, || obstacle_boxes(&wall_depth, &sc.camera, &l, &[fruit], &op));
+    let boxes = obstacle_boxes(&wall_depth, &sc.camera, &l, &[fruit], &op).len();
+    line(
+        &format!("octree, 640×480 frame, 307,200 obstacle points (a wall at 0.8 m, {boxes} boxes)"),
+        cpu,
+        wall,
+    );
 }
 
 fn main() {
