@@ -181,14 +181,19 @@ const LANES: usize = 4;
 
 /// The radius bin of every point about the cell at height `cz`, shifted by one: `0` below
 /// the range and `count + 1` above it (spares nobody votes on), bin `b` of [`Bins`] at
-/// `b + 1`. Branch-free, so that it vectorises (square roots and conversions four or eight
-/// at a time); a NaN lands in the lower spare.
+/// `b + 1`; a NaN lands in the lower spare. Branch-free, so that it vectorises (square roots
+/// and conversions four at a time even on baseline x86-64): the clamp is compares and
+/// selects, and the conversion rounds `f − ½` to the nearest integer by adding `2²³` and
+/// reading the mantissa (a saturating `as` conversion stays scalar).
 fn bin_indices(dxy2: &[f32], z: &[f32], cz: f32, bins: &Bins, out: &mut [u32]) {
+    const TWO23: f32 = 8_388_608.0;
     let (r0, inv, top) = (bins.r0, 1.0 / bins.bin, (bins.count + 1) as f32);
     for ((o, d), z) in out.iter_mut().zip(dxy2).zip(z) {
         let dz = z - cz;
-        let f = ((d + dz * dz).sqrt() - r0) * inv + 1.0;
-        *o = f.clamp(0.0, top) as i32 as u32;
+        let f = ((d + dz * dz).sqrt() - r0) * inv + 0.5;
+        let f = if f > 0.0 { f } else { 0.0 };
+        let f = if f < top { f } else { top };
+        *o = (f + TWO23).to_bits().wrapping_sub(TWO23.to_bits());
     }
 }
 
