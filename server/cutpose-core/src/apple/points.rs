@@ -2,9 +2,8 @@
 //! centre, checked for count and balance, then spatially downsampled (seed 004, "points
 //! denoising").
 
-use std::collections::HashMap;
-
 use nalgebra::{Point3, Vector3};
+use rustc_hash::FxHashMap;
 
 use super::{AppleParams, FruitReason};
 use crate::camera::CameraIntrinsics;
@@ -74,11 +73,15 @@ pub fn robust_extents_m(points: &[Point3<f64>]) -> [f64; 3] {
     if points.is_empty() {
         return out;
     }
+    let mut v = vec![0.0; points.len()];
+    let rank = |q: f64| ((points.len() - 1) as f64 * q).round() as usize;
+    let (lo, hi) = (rank(0.05), rank(0.95));
     for (k, e) in out.iter_mut().enumerate() {
-        let mut v: Vec<f64> = points.iter().map(|p| p[k]).collect();
-        v.sort_unstable_by(f64::total_cmp);
-        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-        *e = at(0.95) - at(0.05);
+        v.iter_mut().zip(points).for_each(|(x, p)| *x = p[k]);
+        // Two selections (linear) rather than a sort: the values at the ranks are the same.
+        let low = *v.select_nth_unstable_by(lo, f64::total_cmp).1;
+        let high = *v[lo..].select_nth_unstable_by(hi - lo, f64::total_cmp).1;
+        *e = high - low;
     }
     out
 }
@@ -101,25 +104,32 @@ pub fn check_points(points: &[Point3<f64>], params: &AppleParams) -> Result<(), 
     Ok(())
 }
 
+/// `floor(t) as i64` (saturating, NaN → 0) by a truncating conversion and a compare:
+/// `f64::floor` is a libm call on baseline x86-64.
+fn floor_i64(t: f64) -> i64 {
+    let i = t as i64;
+    i.saturating_sub(i64::from(i as f64 > t))
+}
+
 /// Spatial downsampling: the mean of the points in each `voxel_m` cube, then an even stride
 /// down to at most `max_points`. Averaging within a voxel also evens out the sampling
 /// density, so the points stand for the surface by area rather than by pixel.
 pub fn voxel_downsample(points: &[Point3<f64>], voxel_m: f64, max_points: usize) -> Vec<Point3<f64>> {
-    let mut cells: HashMap<[i64; 3], (Vector3<f64>, u32)> = HashMap::with_capacity(points.len() / 2);
-    let mut order = Vec::new();
-    if voxel_m > 0.0 {
-        for p in points {
-            let key = [0, 1, 2].map(|k| (p[k] / voxel_m).floor() as i64);
-            let cell = cells.entry(key).or_insert_with(|| {
-                order.push(key);
-                (Vector3::zeros(), 0)
-            });
-            cell.0 += p.coords;
-            cell.1 += 1;
-        }
-    }
     let mut out: Vec<Point3<f64>> = if voxel_m > 0.0 {
-        order.iter().filter_map(|k| cells.get(k)).map(|(s, n)| Point3::from(s / f64::from(*n))).collect()
+        // Voxel → its slot in `sums`, in the order voxels are first met.
+        let mut slots: FxHashMap<[i64; 3], usize> = FxHashMap::default();
+        slots.reserve(points.len() / 2);
+        let mut sums: Vec<(Vector3<f64>, u32)> = Vec::new();
+        for p in points {
+            let key = [0, 1, 2].map(|k| floor_i64(p[k] / voxel_m));
+            let slot = *slots.entry(key).or_insert_with(|| {
+                sums.push((Vector3::zeros(), 0));
+                sums.len() - 1
+            });
+            sums[slot].0 += p.coords;
+            sums[slot].1 += 1;
+        }
+        sums.iter().map(|(s, n)| Point3::from(s / f64::from(*n))).collect()
     } else {
         points.to_vec()
     };
@@ -170,6 +180,18 @@ mod tests {
             .map(|i| Point3::new(0.001 * f64::from(i % 20), 0.001 * f64::from(i / 20), 0.5))
             .collect();
         assert!(matches!(check_points(&flat, &params), Err(FruitReason::Unbalanced { .. })));
+    }
+
+    #[test]
+    fn the_integer_floor_is_floor() {
+        for i in -3000..3000 {
+            let t = f64::from(i) * 0.0137;
+            assert_eq!(floor_i64(t), t.floor() as i64, "{t}");
+        }
+        for t in [0.0, -0.0, 1.0, -1.0, -1e-300, 1e18, -1e18, 1e300, -1e300] {
+            assert_eq!(floor_i64(t), t.floor() as i64, "{t}");
+        }
+        assert_eq!(floor_i64(f64::NAN), 0);
     }
 
     #[test]
