@@ -49,6 +49,11 @@ pub struct HoughParams {
     pub refine_span_cells: f64,
     /// Points voting at the first level (an even subset), default 256.
     pub coarse_points: usize,
+    /// Points of a first vote over every first-level cell (an even subset), default 64; the
+    /// best `prescreen_keep` of the cells are then voted again with `coarse_points` (0: off).
+    pub prescreen_points: usize,
+    /// Share of the first level's cells the prescreen keeps (default 0.125, at least 27).
+    pub prescreen_keep: f64,
     /// Smallest radius bin, metres (default 0.002).
     pub min_radius_bin_m: f64,
     /// A winner with fewer votes than this share of the points is no sphere (default 0.05).
@@ -65,6 +70,8 @@ impl Default for HoughParams {
             refine_ratio: 0.375,
             refine_span_cells: 0.75,
             coarse_points: 256,
+            prescreen_points: 64,
+            prescreen_keep: 0.125,
             min_radius_bin_m: 0.002,
             min_vote_share: 0.05,
         }
@@ -173,6 +180,8 @@ struct Scratch {
     lanes: Vec<u32>,
     /// Their sum.
     hist: Vec<u32>,
+    /// Every cell's best vote and index, in the order [`vote_grid`] visits them.
+    votes: Vec<(u32, [usize; 3])>,
 }
 
 /// Histograms filled side by side: consecutive points increment different copies, so that
@@ -219,38 +228,99 @@ fn histogram(bin: &[u32], lanes: &mut [u32], hist: &mut [u32]) {
     }
 }
 
-/// Votes every cell of `grid` and returns the best.
+impl Scratch {
+    fn size(&mut self, n: usize, bins: &Bins) {
+        let width = bins.count + 2;
+        self.dxy2.resize(n, 0.0);
+        self.bin.resize(n, 0);
+        self.lanes.resize(LANES * width, 0);
+        self.hist.resize(width, 0);
+    }
+
+    /// The best window of the cell at height `cz` of the column whose `dxy2` is filled:
+    /// `(vote, bin)`.
+    fn vote_cell(&mut self, z: &[f32], cz: f32, bins: &Bins) -> (u32, usize) {
+        bin_indices(&self.dxy2, z, cz, bins, &mut self.bin);
+        histogram(&self.bin, &mut self.lanes, &mut self.hist);
+        // Windows centred on the bins inside [r_min, r_max] only (bin `b` is at `b + 1` in
+        // the shifted histogram).
+        let mut best = (0, 0);
+        for b in 1..bins.count - 1 {
+            let vote = self.hist[b] + 2 * self.hist[b + 1] + self.hist[b + 2];
+            if vote > best.0 {
+                best = (vote, b);
+            }
+        }
+        best
+    }
+
+    /// The horizontal part of every point's squared distance to the column at `(cx, cy)`.
+    fn column(&mut self, cloud: &Cloud, cx: f32, cy: f32) {
+        for ((d, x), y) in self.dxy2.iter_mut().zip(&cloud.x).zip(&cloud.y) {
+            let (dx, dy) = (x - cx, y - cy);
+            *d = dx * dx + dy * dy;
+        }
+    }
+}
+
+/// Votes every cell of `grid` and returns the best; every cell's vote goes to `s.votes`.
 fn vote_grid(cloud: &Cloud, grid: &Grid, bins: &Bins, s: &mut Scratch) -> Winner {
-    let n = cloud.len();
-    let width = bins.count + 2;
     let mut best = Winner { vote: 0, idx: [0; 3], bin: 0 };
-    s.dxy2.resize(n, 0.0);
-    s.bin.resize(n, 0);
-    s.lanes.resize(LANES * width, 0);
-    s.hist.resize(width, 0);
+    s.size(cloud.len(), bins);
+    s.votes.clear();
     for ix in 0..grid.count[0] {
         for iy in 0..grid.count[1] {
             let c = grid.centre([ix, iy, 0]);
             // The horizontal part of every implied radius is shared by the column's cells.
-            for ((d, x), y) in s.dxy2.iter_mut().zip(&cloud.x).zip(&cloud.y) {
-                let (dx, dy) = (x - c[0], y - c[1]);
-                *d = dx * dx + dy * dy;
-            }
+            s.column(cloud, c[0], c[1]);
             for iz in 0..grid.count[2] {
-                let cz = grid.lo[2] + iz as f32 * grid.step;
-                bin_indices(&s.dxy2, &cloud.z, cz, bins, &mut s.bin);
-                histogram(&s.bin, &mut s.lanes, &mut s.hist);
-                // Windows centred on the bins inside [r_min, r_max] only (bin `b` is at
-                // `b + 1` in the shifted histogram).
-                for b in 1..bins.count - 1 {
-                    let vote = s.hist[b] + 2 * s.hist[b + 1] + s.hist[b + 2];
-                    if vote > best.vote {
-                        best = Winner { vote, idx: [ix, iy, iz], bin: b };
-                    }
+                let (vote, bin) = s.vote_cell(&cloud.z, grid.lo[2] + iz as f32 * grid.step, bins);
+                s.votes.push((vote, [ix, iy, iz]));
+                if vote > best.vote {
+                    best = Winner { vote, idx: [ix, iy, iz], bin };
                 }
             }
         }
     }
+    best
+}
+
+/// The first level's winner in two votes: every cell with the `coarse` subset, then the
+/// best `keep` share of them (at least 27) with `cloud`, in grid order (so that ties go as
+/// in [`vote_grid`]). Cells the small subset ranks low cannot be the peak: its votes are a
+/// quarter sample of the same counts.
+fn prescreened(
+    cloud: &Cloud,
+    coarse: &Cloud,
+    grid: &Grid,
+    bins: &Bins,
+    keep: f64,
+    s: &mut Scratch,
+) -> Winner {
+    vote_grid(coarse, grid, bins, s);
+    let k = ((s.votes.len() as f64 * keep).ceil() as usize).max(27);
+    if k < s.votes.len() {
+        s.votes.select_nth_unstable_by(k - 1, |a, b| b.0.cmp(&a.0));
+        s.votes.truncate(k);
+    }
+    // Grid order (columns together, so each column's horizontal distances are shared).
+    s.votes.sort_unstable_by_key(|v| v.1);
+    let cells = std::mem::take(&mut s.votes);
+    s.size(cloud.len(), bins);
+    let mut best = Winner { vote: 0, idx: [0; 3], bin: 0 };
+    let mut col = None;
+    for &(_, idx) in &cells {
+        let c = grid.centre(idx);
+        if col != Some([idx[0], idx[1]]) {
+            s.column(cloud, c[0], c[1]);
+            col = Some([idx[0], idx[1]]);
+        }
+        let (vote, bin) = s.vote_cell(&cloud.z, c[2], bins);
+        if vote > best.vote {
+            best = Winner { vote, idx, bin };
+        }
+    }
+    s.votes = cells;
     best
 }
 
@@ -285,7 +355,12 @@ pub fn sphere_hough(points: &[Point3<f64>], params: &HoughParams) -> Result<Houg
         bins = Bins::new(r_min, r_max, f64::from(step).max(params.min_radius_bin_m));
         let mut recentred = 0;
         loop {
-            winner = vote_grid(&cloud, &grid, &bins, &mut scratch);
+            winner = if level == 0 && params.prescreen_points > 0 && params.prescreen_points < cloud.len() {
+                let coarse = all.subset(params.prescreen_points);
+                prescreened(&cloud, &coarse, &grid, &bins, params.prescreen_keep, &mut scratch)
+            } else {
+                vote_grid(&cloud, &grid, &bins, &mut scratch)
+            };
             cells += grid.count.iter().product::<usize>();
             if level == 0 || recentred == 2 || !grid.on_border(winner.idx) {
                 break;
