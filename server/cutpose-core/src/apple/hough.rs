@@ -462,6 +462,28 @@ mod tests {
     }
 
     #[test]
+    fn the_prescreen_keeps_the_winner_of_the_full_first_level() {
+        let full = HoughParams { prescreen_points: 0, ..HoughParams::default() };
+        for (i, (centre, radius)) in
+            [(Point3::new(0.031, -0.012, 0.512), 0.037), (Point3::new(-0.05, 0.02, 0.6), 0.04)]
+                .into_iter()
+                .enumerate()
+        {
+            let mut pts = visible_cap(centre, radius, 1500);
+            if i == 1 {
+                pts.extend(
+                    (0..400)
+                        .map(|k| Point3::new(-0.09 + 0.002 * (k % 30) as f64, 0.002 * (k / 30) as f64, 0.55)),
+                );
+            }
+            let fast = sphere_hough(&pts, &HoughParams::default()).expect("sphere");
+            let slow = sphere_hough(&pts, &full).expect("sphere");
+            assert_eq!(fast.sphere, slow.sphere, "scene {i}");
+            assert_eq!(fast.cells, slow.cells, "the same levels and re-centrings");
+        }
+    }
+
+    #[test]
     fn a_fruit_larger_than_the_range_says_so() {
         let pts = visible_cap(Point3::new(0.0, 0.0, 0.6), 0.09, 1000);
         let err = sphere_hough(&pts, &HoughParams::default()).expect_err("out of range");
