@@ -8,7 +8,8 @@
 //! - the sphere Hough transform on the points of a fruit at 0.3–0.4 m (2 mm voxels, cap
 //!   2,000) and on exactly 2,000 of them, and the grasp;
 //! - the whole fruit model from the raw mask points, with the default 3 mm voxels and with
-//!   voxels fine enough that the Hough transform gets 2,000 points;
+//!   voxels fine enough that the Hough transform gets 2,000 points (and that without the
+//!   least-squares refinement);
 //! - the obstacle octree of a 640×480 frame: the scene's branch and leaf pixels, every pixel
 //!   of the scene an obstacle, and every pixel an obstacle with valid depth (the worst case).
 //!
@@ -204,8 +205,8 @@ fn line(label: &str, cpu: f64, wall: f64) {
 fn bench() {
     let params = AppleParams::default();
     let noise = DepthNoise::realsense(1.0);
-    let (mut hough, mut hough2k, mut grasp, mut model, mut model2k) =
-        (Sum::default(), Sum::default(), Sum::default(), Sum::default(), Sum::default());
+    let (mut hough, mut hough2k, mut grasp, mut model, mut model2k, mut model2k_raw) =
+        (Sum::default(), Sum::default(), Sum::default(), Sum::default(), Sum::default(), Sum::default());
     let (mut n_pts, mut n_2k, mut n_raw, mut n_model) = (0, 0, 0, 0);
     let fruits = 20u64;
     // The whole model with its voxel grid fine enough that the Hough transform gets its cap
@@ -231,6 +232,8 @@ fn bench() {
         }));
         model.add(time_ms(5, || model_fruit(&raw, &params)));
         model2k.add(time_ms(5, || model_fruit(&raw, &params2k)));
+        let unrefined = AppleParams { refine: false, ..params2k.clone() };
+        model2k_raw.add(time_ms(5, || model_fruit(&raw, &unrefined)));
         n_pts += pts.len();
         n_2k += pts2k.len();
         n_raw += raw.len();
@@ -262,6 +265,7 @@ fn bench() {
         model2k.0 / k,
         model2k.1 / k,
     );
+    line("the same without the least-squares refinement", model2k_raw.0 / k, model2k_raw.1 / k);
 
     let spec = AppleSpec { depth_m: (0.4, 0.6), occlusion: 0.2, full_frame: true, ..AppleSpec::default() };
     let sc = AppleScene::generate(5, &spec);

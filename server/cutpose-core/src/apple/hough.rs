@@ -9,7 +9,8 @@
 //! 1. level 0: cells of `coarse_step_m` over the points' box (widened by `r_min / 2` across
 //!    the view, since occlusion can hide the side of the fruit its centre projects on) and,
 //!    along depth, from the nearest point to `r_max` behind it; voting with an even subset
-//!    of at most `coarse_points` points;
+//!    of at most `coarse_points` points, after a prescreen: every cell voted by
+//!    `prescreen_points` points, only the best `prescreen_keep` of them voted again;
 //! 2. each further level: cells `refine_ratio` times smaller over ±`refine_span_cells`
 //!    (0.75) cells of the previous level around its winner, with more points (all at the
 //!    last level); a winner on the border of its region re-centres the region (at most
@@ -18,7 +19,8 @@
 //!
 //! The accumulator is flat: for each cell, one branch-free pass over the points (structure
 //! of arrays, `f32`, relative to the cloud's centroid so single precision keeps 0.1 µm)
-//! computes every point's radius bin into a buffer (it vectorises), then a histogram (four
+//! computes every point's radius bin into a buffer (it vectorises: compares, selects and a
+//! rounding by the mantissa, no saturating conversion), then a histogram (four
 //! interleaved copies, so runs of equal bins do not serialise) over radius bins of the cell's level width
 //! (at least `min_radius_bin_m`, so depth noise of several millimetres still piles votes
 //! up). A cell's vote is its best triangular window `h[i−1] + 2h[i] + h[i+1]` (a cheap
