@@ -170,10 +170,14 @@ impl<'a> Rays<'a> {
 /// The smallest positive and the largest depth of a row of [`obstacle_row`] (`∞, 0` when none).
 /// Compares and selects rather than `f32::min`/`max` (whose NaN rules keep the loop scalar).
 fn depth_range(row: &[f32]) -> (f32, f32) {
-    row.iter().fold((f32::INFINITY, 0f32), |(lo, hi), &z| {
-        let zl = if z > 0.0 { z } else { f32::INFINITY };
-        (if zl < lo { zl } else { lo }, if z > hi { z } else { hi })
-    })
+    // Non-negative floats order as their bits: an integer min/max reduction vectorises, a
+    // floating-point one (without fast-math) does not. No obstacle (`+0.0`) is bits 0.
+    let (lo, hi) = row.iter().fold((u32::MAX, 0u32), |(lo, hi), z| {
+        let b = z.to_bits();
+        (lo.min(b.wrapping_sub(1)), hi.max(b))
+    });
+    let lo = if lo == u32::MAX { f32::INFINITY } else { f32::from_bits(lo + 1) };
+    (lo, f32::from_bits(hi))
 }
 
 /// The leaf keys' box of the dense path of [`leaf_counts`]: lower keys, x and y sizes.
@@ -191,7 +195,8 @@ fn flat_indices(row: &[f32], rx: &[f32], ry: f32, b: &DenseBox, out: &mut [u32])
     for ((f, &z), &rx) in out.iter_mut().zip(row).zip(rx) {
         let k = [floor_small(rx * z * inv), floor_small(ry * z * inv), floor_small(z * inv)];
         let i = ((k[2] - b.lo[2]) * b.dy + (k[1] - b.lo[1])) * b.dx + (k[0] - b.lo[0]);
-        *f = if z > 0.0 { small_to_u32(i) } else { u32::MAX };
+        // All ones where there is no obstacle (a mask, so the loop stays branch-free).
+        *f = small_to_u32(i) | u32::from(z <= 0.0).wrapping_neg();
     }
 }
 
