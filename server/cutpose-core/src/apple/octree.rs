@@ -4,11 +4,11 @@
 //! The seed's octree is binary and thresholded: the smallest voxel is 5 cm, a voxel is
 //! occupied when it holds at least 50 points, and obstacles within 10 cm of a fruit are
 //! removed so the path planner can reach it. Our octree is rooted at the camera origin with
-//! leaves on the global grid `floor(x / leaf_m)`. The leaf counts come from one pass over the
-//! pixels: each obstacle point's integer leaf key (an exact floor without a libm call), runs
-//! of consecutive pixels in one leaf counted in a register and added to a flat hash map
-//! (Fx hash) when the leaf changes — a row of pixels crosses a 5 cm leaf every few dozen
-//! pixels, so the map sees a few thousand updates a frame, not one per point. Bottom-up,
+//! leaves on the global grid `floor(x / leaf_m)`. The leaf counts come from two passes over
+//! the pixels ([`leaf_counts`]): the obstacle points' depth range, which bounds their leaf
+//! keys, then every point's flat index into a dense count array over that box, computed
+//! branch-free a row at a time (exact floors without a libm call: it vectorises); a box too
+//! large for a dense array counts into a flat hash map instead. Bottom-up,
 //! eight occupied siblings merge into their parent (up to `max_merge_levels`), built from
 //! the occupied leaves only, which is where an octree saves boxes over a voxel grid.
 //! Clearance is tested at the leaves, before merging: a leaf goes when its box comes within
