@@ -5,7 +5,7 @@
 //! occupied when it holds at least 50 points, and obstacles within 10 cm of a fruit are
 //! removed so the path planner can reach it. Our octree is rooted at the camera origin with
 //! leaves on the global grid `floor(x / leaf_m)`. The leaf counts come from two passes over
-//! the pixels ([`leaf_counts`]): the obstacle points' depth range, which bounds their leaf
+//! the pixels (`leaf_counts`): the obstacle points' depth range, which bounds their leaf
 //! keys, then every point's flat index into a dense count array over that box, computed
 //! branch-free a row at a time (exact floors without a libm call: it vectorises); a box too
 //! large for a dense array counts into a flat hash map instead. Bottom-up,
