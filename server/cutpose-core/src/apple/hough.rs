@@ -9,7 +9,8 @@
 //! 1. level 0: cells of `coarse_step_m` over the points' box (widened by `r_min / 2` across
 //!    the view, since occlusion can hide the side of the fruit its centre projects on) and,
 //!    along depth, from the nearest point to `r_max` behind it; voting with an even subset
-//!    of at most `coarse_points` points;
+//!    of at most `coarse_points` points, after a prescreen: every cell voted by
+//!    `prescreen_points` points, only the best `prescreen_keep` of them voted again;
 //! 2. each further level: cells `refine_ratio` times smaller over ±`refine_span_cells`
 //!    (0.75) cells of the previous level around its winner, with more points (all at the
 //!    last level); a winner on the border of its region re-centres the region (at most
@@ -18,7 +19,8 @@
 //!
 //! The accumulator is flat: for each cell, one branch-free pass over the points (structure
 //! of arrays, `f32`, relative to the cloud's centroid so single precision keeps 0.1 µm)
-//! computes every point's radius bin into a buffer (it vectorises), then a histogram (four
+//! computes every point's radius bin into a buffer (it vectorises: compares, selects and a
+//! rounding by the mantissa, no saturating conversion), then a histogram (four
 //! interleaved copies, so runs of equal bins do not serialise) over radius bins of the cell's level width
 //! (at least `min_radius_bin_m`, so depth noise of several millimetres still piles votes
 //! up). A cell's vote is its best triangular window `h[i−1] + 2h[i] + h[i+1]` (a cheap
@@ -49,6 +51,11 @@ pub struct HoughParams {
     pub refine_span_cells: f64,
     /// Points voting at the first level (an even subset), default 256.
     pub coarse_points: usize,
+    /// Points of a first vote over every first-level cell (an even subset), default 64; the
+    /// best `prescreen_keep` of the cells are then voted again with `coarse_points` (0: off).
+    pub prescreen_points: usize,
+    /// Share of the first level's cells the prescreen keeps (default 0.125, at least 27).
+    pub prescreen_keep: f64,
     /// Smallest radius bin, metres (default 0.002).
     pub min_radius_bin_m: f64,
     /// A winner with fewer votes than this share of the points is no sphere (default 0.05).
@@ -65,6 +72,8 @@ impl Default for HoughParams {
             refine_ratio: 0.375,
             refine_span_cells: 0.75,
             coarse_points: 256,
+            prescreen_points: 64,
+            prescreen_keep: 0.125,
             min_radius_bin_m: 0.002,
             min_vote_share: 0.05,
         }
@@ -173,6 +182,8 @@ struct Scratch {
     lanes: Vec<u32>,
     /// Their sum.
     hist: Vec<u32>,
+    /// Every cell's best vote and index, in the order [`vote_grid`] visits them.
+    votes: Vec<(u32, [usize; 3])>,
 }
 
 /// Histograms filled side by side: consecutive points increment different copies, so that
@@ -181,14 +192,19 @@ const LANES: usize = 4;
 
 /// The radius bin of every point about the cell at height `cz`, shifted by one: `0` below
 /// the range and `count + 1` above it (spares nobody votes on), bin `b` of [`Bins`] at
-/// `b + 1`. Branch-free, so that it vectorises (square roots and conversions four or eight
-/// at a time); a NaN lands in the lower spare.
+/// `b + 1`; a NaN lands in the lower spare. Branch-free, so that it vectorises (square roots
+/// and conversions four at a time even on baseline x86-64): the clamp is compares and
+/// selects, and the conversion rounds `f − ½` to the nearest integer by adding `2²³` and
+/// reading the mantissa (a saturating `as` conversion stays scalar).
 fn bin_indices(dxy2: &[f32], z: &[f32], cz: f32, bins: &Bins, out: &mut [u32]) {
+    const TWO23: f32 = 8_388_608.0;
     let (r0, inv, top) = (bins.r0, 1.0 / bins.bin, (bins.count + 1) as f32);
     for ((o, d), z) in out.iter_mut().zip(dxy2).zip(z) {
         let dz = z - cz;
-        let f = ((d + dz * dz).sqrt() - r0) * inv + 1.0;
-        *o = f.clamp(0.0, top) as i32 as u32;
+        let f = ((d + dz * dz).sqrt() - r0) * inv + 0.5;
+        let f = if f > 0.0 { f } else { 0.0 };
+        let f = if f < top { f } else { top };
+        *o = (f + TWO23).to_bits().wrapping_sub(TWO23.to_bits());
     }
 }
 
@@ -214,38 +230,99 @@ fn histogram(bin: &[u32], lanes: &mut [u32], hist: &mut [u32]) {
     }
 }
 
-/// Votes every cell of `grid` and returns the best.
+impl Scratch {
+    fn size(&mut self, n: usize, bins: &Bins) {
+        let width = bins.count + 2;
+        self.dxy2.resize(n, 0.0);
+        self.bin.resize(n, 0);
+        self.lanes.resize(LANES * width, 0);
+        self.hist.resize(width, 0);
+    }
+
+    /// The best window of the cell at height `cz` of the column whose `dxy2` is filled:
+    /// `(vote, bin)`.
+    fn vote_cell(&mut self, z: &[f32], cz: f32, bins: &Bins) -> (u32, usize) {
+        bin_indices(&self.dxy2, z, cz, bins, &mut self.bin);
+        histogram(&self.bin, &mut self.lanes, &mut self.hist);
+        // Windows centred on the bins inside [r_min, r_max] only (bin `b` is at `b + 1` in
+        // the shifted histogram).
+        let mut best = (0, 0);
+        for b in 1..bins.count - 1 {
+            let vote = self.hist[b] + 2 * self.hist[b + 1] + self.hist[b + 2];
+            if vote > best.0 {
+                best = (vote, b);
+            }
+        }
+        best
+    }
+
+    /// The horizontal part of every point's squared distance to the column at `(cx, cy)`.
+    fn column(&mut self, cloud: &Cloud, cx: f32, cy: f32) {
+        for ((d, x), y) in self.dxy2.iter_mut().zip(&cloud.x).zip(&cloud.y) {
+            let (dx, dy) = (x - cx, y - cy);
+            *d = dx * dx + dy * dy;
+        }
+    }
+}
+
+/// Votes every cell of `grid` and returns the best; every cell's vote goes to `s.votes`.
 fn vote_grid(cloud: &Cloud, grid: &Grid, bins: &Bins, s: &mut Scratch) -> Winner {
-    let n = cloud.len();
-    let width = bins.count + 2;
     let mut best = Winner { vote: 0, idx: [0; 3], bin: 0 };
-    s.dxy2.resize(n, 0.0);
-    s.bin.resize(n, 0);
-    s.lanes.resize(LANES * width, 0);
-    s.hist.resize(width, 0);
+    s.size(cloud.len(), bins);
+    s.votes.clear();
     for ix in 0..grid.count[0] {
         for iy in 0..grid.count[1] {
             let c = grid.centre([ix, iy, 0]);
             // The horizontal part of every implied radius is shared by the column's cells.
-            for ((d, x), y) in s.dxy2.iter_mut().zip(&cloud.x).zip(&cloud.y) {
-                let (dx, dy) = (x - c[0], y - c[1]);
-                *d = dx * dx + dy * dy;
-            }
+            s.column(cloud, c[0], c[1]);
             for iz in 0..grid.count[2] {
-                let cz = grid.lo[2] + iz as f32 * grid.step;
-                bin_indices(&s.dxy2, &cloud.z, cz, bins, &mut s.bin);
-                histogram(&s.bin, &mut s.lanes, &mut s.hist);
-                // Windows centred on the bins inside [r_min, r_max] only (bin `b` is at
-                // `b + 1` in the shifted histogram).
-                for b in 1..bins.count - 1 {
-                    let vote = s.hist[b] + 2 * s.hist[b + 1] + s.hist[b + 2];
-                    if vote > best.vote {
-                        best = Winner { vote, idx: [ix, iy, iz], bin: b };
-                    }
+                let (vote, bin) = s.vote_cell(&cloud.z, grid.lo[2] + iz as f32 * grid.step, bins);
+                s.votes.push((vote, [ix, iy, iz]));
+                if vote > best.vote {
+                    best = Winner { vote, idx: [ix, iy, iz], bin };
                 }
             }
         }
     }
+    best
+}
+
+/// The first level's winner in two votes: every cell with the `coarse` subset, then the
+/// best `keep` share of them (at least 27) with `cloud`, in grid order (so that ties go as
+/// in [`vote_grid`]). Cells the small subset ranks low cannot be the peak: its votes are a
+/// quarter sample of the same counts.
+fn prescreened(
+    cloud: &Cloud,
+    coarse: &Cloud,
+    grid: &Grid,
+    bins: &Bins,
+    keep: f64,
+    s: &mut Scratch,
+) -> Winner {
+    vote_grid(coarse, grid, bins, s);
+    let k = ((s.votes.len() as f64 * keep).ceil() as usize).max(27);
+    if k < s.votes.len() {
+        s.votes.select_nth_unstable_by(k - 1, |a, b| b.0.cmp(&a.0));
+        s.votes.truncate(k);
+    }
+    // Grid order (columns together, so each column's horizontal distances are shared).
+    s.votes.sort_unstable_by_key(|v| v.1);
+    let cells = std::mem::take(&mut s.votes);
+    s.size(cloud.len(), bins);
+    let mut best = Winner { vote: 0, idx: [0; 3], bin: 0 };
+    let mut col = None;
+    for &(_, idx) in &cells {
+        let c = grid.centre(idx);
+        if col != Some([idx[0], idx[1]]) {
+            s.column(cloud, c[0], c[1]);
+            col = Some([idx[0], idx[1]]);
+        }
+        let (vote, bin) = s.vote_cell(&cloud.z, c[2], bins);
+        if vote > best.vote {
+            best = Winner { vote, idx, bin };
+        }
+    }
+    s.votes = cells;
     best
 }
 
@@ -280,7 +357,12 @@ pub fn sphere_hough(points: &[Point3<f64>], params: &HoughParams) -> Result<Houg
         bins = Bins::new(r_min, r_max, f64::from(step).max(params.min_radius_bin_m));
         let mut recentred = 0;
         loop {
-            winner = vote_grid(&cloud, &grid, &bins, &mut scratch);
+            winner = if level == 0 && params.prescreen_points > 0 && params.prescreen_points < cloud.len() {
+                let coarse = all.subset(params.prescreen_points);
+                prescreened(&cloud, &coarse, &grid, &bins, params.prescreen_keep, &mut scratch)
+            } else {
+                vote_grid(&cloud, &grid, &bins, &mut scratch)
+            };
             cells += grid.count.iter().product::<usize>();
             if level == 0 || recentred == 2 || !grid.on_border(winner.idx) {
                 break;
@@ -379,6 +461,28 @@ mod tests {
         );
         let h = sphere_hough(&pts, &HoughParams::default()).expect("sphere");
         assert!((h.sphere.center - centre).norm() < 0.003, "{:?}", h.sphere);
+    }
+
+    #[test]
+    fn the_prescreen_keeps_the_winner_of_the_full_first_level() {
+        let full = HoughParams { prescreen_points: 0, ..HoughParams::default() };
+        for (i, (centre, radius)) in
+            [(Point3::new(0.031, -0.012, 0.512), 0.037), (Point3::new(-0.05, 0.02, 0.6), 0.04)]
+                .into_iter()
+                .enumerate()
+        {
+            let mut pts = visible_cap(centre, radius, 1500);
+            if i == 1 {
+                pts.extend(
+                    (0..400)
+                        .map(|k| Point3::new(-0.09 + 0.002 * (k % 30) as f64, 0.002 * (k / 30) as f64, 0.55)),
+                );
+            }
+            let fast = sphere_hough(&pts, &HoughParams::default()).expect("sphere");
+            let slow = sphere_hough(&pts, &full).expect("sphere");
+            assert_eq!(fast.sphere, slow.sphere, "scene {i}");
+            assert_eq!(fast.cells, slow.cells, "the same levels and re-centrings");
+        }
     }
 
     #[test]
