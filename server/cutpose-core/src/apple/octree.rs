@@ -230,9 +230,14 @@ fn leaf_counts(rays: &Rays<'_>, inv_leaf: f32, min_points: u32, max_cells: usize
     let lo = [x.0, y.0, z.0].map(floor_small);
     let hi = [x.1, y.1, z.1].map(floor_small);
     let small = [x.0, x.1, y.0, y.1, z.0, z.1].iter().all(|t| t.abs() <= DENSE_KEY_LIMIT);
-    let dims = [0, 1, 2].map(|k| (hi[k] - lo[k]) as usize + 1);
+    // Only a small box is dense: with absurd intrinsics the keys are huge (even infinite),
+    // and `as usize` of such a width saturates.
+    if !small {
+        return leaf_counts_sparse(rays, inv_leaf, min_points);
+    }
+    let dims = [0, 1, 2].map(|k| (hi[k] - lo[k]).max(0.0) as usize + 1);
     let cells = dims.iter().try_fold(1usize, |a, d| a.checked_mul(*d)).filter(|c| *c <= max_cells);
-    let Some(cells) = cells.filter(|_| small) else {
+    let Some(cells) = cells else {
         return leaf_counts_sparse(rays, inv_leaf, min_points);
     };
     let mut counts = vec![0u32; cells];
