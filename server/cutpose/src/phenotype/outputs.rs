@@ -336,21 +336,11 @@ pub fn metrics(
 impl Metrics {
     /// The run's one-line report (after `row: `).
     pub fn line(&self, out: &Path) -> String {
+        let harvested = self.harvest.as_ref().map(|h| h.harvested_trusses);
+        let counts = [self.fruit, self.trusses, self.ribbons, self.plots];
         format!(
-            "{} images ({} skipped), {} fruit in {} trusses, {} ribbons → {} plots{}{}; {:.1}s ({:.1} images/s); results in {}",
-            self.images.analysed,
-            self.images.skipped,
-            self.fruit,
-            self.trusses,
-            self.ribbons,
-            self.plots,
-            self.harvest
-                .as_ref()
-                .map_or_else(String::new, |h| format!(", {} trusses harvested", h.harvested_trusses)),
-            self.radius_vs_weight.map_or_else(String::new, |c| format!(
-                ", radius vs weight r = {:.2} (p = {:.2e}, n = {})",
-                c.r, c.p, c.n
-            )),
+            "{}; {:.1}s ({:.1} images/s); results in {}",
+            super::summary::counts_line(&self.images, counts, harvested, self.radius_vs_weight),
             self.elapsed_s,
             self.images_per_s,
             out.display()

@@ -65,21 +65,34 @@ pub struct FieldSummary {
 impl FieldSummary {
     /// The one-line report.
     pub fn line(&self) -> String {
-        format!(
-            "{} images ({} skipped), {} fruit in {} trusses, {} ribbons → {} plots{}{}",
-            self.images.analysed,
-            self.images.skipped,
-            self.fruit,
-            self.trusses,
-            self.ribbons,
-            self.plots,
-            self.harvest.map_or_else(String::new, |h| format!(", {} trusses harvested", h.harvested_trusses)),
-            self.radius_vs_weight.map_or_else(String::new, |c| format!(
-                ", radius vs weight r = {:.2} (p = {:.2e}, n = {})",
-                c.r, c.p, c.n
-            )),
+        let harvested = self.harvest.map(|h| h.harvested_trusses);
+        counts_line(
+            &self.images,
+            [self.fruit, self.trusses, self.ribbons, self.plots],
+            harvested,
+            self.radius_vs_weight,
         )
     }
+}
+
+/// The counts of a one-line report, a row's or the field's: "N images (S skipped), F fruit
+/// in T trusses, R ribbons → P plots[, H trusses harvested][, radius vs weight r = …]".
+pub(super) fn counts_line(
+    images: &ImageCounts,
+    [fruit, trusses, ribbons, plots]: [usize; 4],
+    harvested_trusses: Option<usize>,
+    radius_vs_weight: Option<Correlation>,
+) -> String {
+    format!(
+        "{} images ({} skipped), {fruit} fruit in {trusses} trusses, {ribbons} ribbons → {plots} plots{}{}",
+        images.analysed,
+        images.skipped,
+        harvested_trusses.map_or_else(String::new, |h| format!(", {h} trusses harvested")),
+        radius_vs_weight.map_or_else(String::new, |c| format!(
+            ", radius vs weight r = {:.2} (p = {:.2e}, n = {})",
+            c.r, c.p, c.n
+        )),
+    )
 }
 
 fn read_metrics(row_out: &Path) -> anyhow::Result<RowMetrics> {

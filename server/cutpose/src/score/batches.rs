@@ -68,22 +68,30 @@ pub fn for_each_batch<M, R>(
     mut each: impl FnMut(M, Result<(Frame, Option<R>), String>) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
     let batch = batch.max(1);
-    let mut pending: Vec<Decoded<M>> = Vec::with_capacity(batch);
-    let mut flush = |pending: &mut Vec<Decoded<M>>| -> anyhow::Result<()> {
-        let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
-        let mut results = if ok.is_empty() { Vec::new() } else { infer(&ok)? }.into_iter();
-        for (meta, frame) in pending.drain(..) {
-            each(meta, frame.map(|f| (f, results.next())))?;
+    loop {
+        let pending = take_batch(&rx, batch);
+        if pending.is_empty() {
+            return Ok(());
         }
-        Ok(())
-    };
-    for item in rx {
-        pending.push(item);
-        if pending.len() >= batch {
-            flush(&mut pending)?;
+        for (meta, item) in infer_batch(pending, &mut infer)? {
+            each(meta, item)?;
         }
     }
-    flush(&mut pending)
+}
+
+/// One item of a batch after inference: its frame and its result (`None` when `infer`
+/// returned fewer), or its decode error.
+type Inferred<M, R> = (M, Result<(Frame, Option<R>), String>);
+
+/// Runs `infer` once over the decoded frames of `pending` (not at all when none decoded)
+/// and pairs every item, in order, with its result.
+fn infer_batch<M, R>(
+    pending: Vec<Decoded<M>>,
+    infer: impl FnOnce(&[&Frame]) -> anyhow::Result<Vec<R>>,
+) -> anyhow::Result<Vec<Inferred<M, R>>> {
+    let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
+    let mut results = if ok.is_empty() { Vec::new() } else { infer(&ok)? }.into_iter();
+    Ok(pending.into_iter().map(|(meta, frame)| (meta, frame.map(|f| (f, results.next())))).collect())
 }
 
 /// What a lane of [`for_each_batch_in_lanes`] hands back: one item, or the error that
@@ -135,18 +143,15 @@ where
                     if pending.is_empty() {
                         return;
                     }
-                    let ok: Vec<&Frame> = pending.iter().filter_map(|(_, f)| f.as_ref().ok()).collect();
-                    let results = if ok.is_empty() { Ok(Vec::new()) } else { infer(&ok) };
-                    let mut results = match results {
-                        Ok(r) => r.into_iter(),
+                    let items = match infer_batch(pending, infer) {
+                        Ok(items) => items,
                         Err(e) => {
                             let _ = out_tx.send(LaneOut::Failed(e));
                             return;
                         }
                     };
-                    for (meta, frame) in pending {
-                        let item = LaneOut::Item(meta, frame.map(|f| (f, results.next())));
-                        if out_tx.send(item).is_err() {
+                    for (meta, item) in items {
+                        if out_tx.send(LaneOut::Item(meta, item)).is_err() {
                             return; // the caller has stopped
                         }
                     }
