@@ -21,11 +21,15 @@ decoding, resize and warpAffine (C code, like cutpose's Rust), numpy for the res
 onnxruntime for the models. Both sides use the same ONNX Runtime settings: the default
 intra-op thread count (one per core), intra-op spinning off
 (`session.intra_op.allow_spinning = 0`, cutpose's default), sequential execution, all
-graph optimisations. cutpose additionally batches 8 frames per detector run, decodes
-frames on other threads while the models run and keeps one batch in flight per core (its
-default engine plan's one-thread sessions run them side by side; `--batches-in-flight 1`
-is measured too, the previous behaviour); the loop runs one frame at a time, as a plain
-loop does. Peak RSS is each process's `ru_maxrss`.
+graph optimisations. cutpose additionally decodes frames on other threads while the
+models run and keeps one frame in flight per core (its default for `score` on a CPU: one
+one-thread session per model and core, batches of one frame); `--batch 8` (the previous
+default) and one two-thread session per model with two frames in flight (`--workers 1
+--batches-in-flight 2`) are measured too. The loop runs one frame at a time, as a plain
+loop does. Peak RSS is each process's `ru_maxrss`. The run also measures ONNX Runtime
+alone on the same two graphs (scripts/bench_load.py's ceiling: one frame's runs back to
+back, no pre- or post-processing), so that every figure can be read against what the
+hardware allows.
 """
 
 from __future__ import annotations
@@ -353,8 +357,9 @@ def timed(cmd: list[str], env=None) -> tuple[float, str, float]:
 # on the finished folder (load, warm-up, outputs, no frames).
 CUTPOSE_RUNS = (
     ("cutpose", []),
-    ("cutpose_1lane", ["--batches-in-flight", "1"]),
-    ("cutpose_b1", ["--batch", "1"]),
+    ("cutpose_b8", ["--batch", "8"]),
+    ("cutpose_4", ["--batches-in-flight", "4"]),
+    ("cutpose_shared", ["--workers", "1", "--batches-in-flight", "2"]),
 )
 
 
@@ -370,7 +375,15 @@ def compare(args) -> int:
         keys = [k for k, _ in CUTPOSE_RUNS] + ["cutpose_fixed", "python", "python_loop"]
         runs: dict[str, list[float]] = {k: [] for k in keys}
         rss: dict[str, list[float]] = {k: [] for k in keys}
+        alone: dict[str, list[float]] = {"wide_fps": [], "narrow_fps": []}
         for rep in range(args.repeats):
+            # In a child process: a child's ru_maxrss starts at its parent's resident size,
+            # so this process must not hold sessions of its own.
+            _, stdout, _ = timed([sys.executable, str(ROOT / "scripts" / "bench_load.py"), "ceiling",
+                                  "--seconds", str(args.ceiling_s), "--models", str(args.models)])
+            for k, v in json.loads(stdout.strip().splitlines()[-1]).items():
+                if k in alone:
+                    alone[k].append(v)
             for key, flags in CUTPOSE_RUNS:
                 out = work / f"{key}-{rep}"
                 cmd = [str(binary), "score", str(src), "--models", str(args.models), "--out", str(out), *flags]
@@ -392,8 +405,9 @@ def compare(args) -> int:
               f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         labels = {
             "cutpose": "cutpose score (default)",
-            "cutpose_1lane": "cutpose score --batches-in-flight 1",
-            "cutpose_b1": "cutpose score --batch 1",
+            "cutpose_b8": "cutpose score --batch 8",
+            "cutpose_4": "cutpose score --batches-in-flight 4",
+            "cutpose_shared": "cutpose score --workers 1 --b.-in-flight 2",
         }
         # On a shared machine the best run is the one least disturbed; the median says how
         # disturbed the runs were. Both are printed.
@@ -409,6 +423,13 @@ def compare(args) -> int:
             py = rows[-1]
             print("  ratio to Python: " + "; ".join(
                 f"{name}: {e2e / py[1]:.2f}x end to end, {steady / py[2]:.2f}x steady" for name, e2e, steady, _ in rows[:-1]))
+        wide, narrow = (statistics.median(alone[k]) for k in ("wide_fps", "narrow_fps"))
+        t = {k: statistics.median(v) for k, v in runs.items()}
+        print(f"ONNX Runtime alone, same graphs, median of {args.repeats}: one 2-thread session per model "
+              f"{wide:.2f} frames/s, two 1-thread sessions per model side by side {narrow:.2f} frames/s (the ceiling)")
+        print("  steady state / ceiling: " + "; ".join(
+            [f"{labels[k]}: {n / max(t[k] - t['cutpose_fixed'], 1e-9) / narrow:.2f}" for k, _ in CUTPOSE_RUNS]
+            + [f"Python loop: {n / t['python_loop'] / narrow:.2f}"]))
         # Each round runs cutpose and the loop back to back, so they share most of the
         # disturbance: the per-round ratio is steadier than a ratio of two summaries.
         for key, _ in CUTPOSE_RUNS:
@@ -457,6 +478,7 @@ def main(argv=None) -> int:
     cp = sub.add_parser("compare", help="cutpose score and the Python loop side by side")
     cp.add_argument("--frames", type=int, default=64)
     cp.add_argument("--repeats", type=int, default=5)
+    cp.add_argument("--ceiling-s", type=float, default=4.0, help="seconds of each ONNX Runtime-alone figure per round")
     cp.add_argument("--models", type=Path, default=ROOT / "models" / "bench")
     cp.add_argument("--keep", action="store_true", help="keep the frames and outputs")
     args = ap.parse_args(argv)

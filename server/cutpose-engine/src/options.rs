@@ -169,6 +169,17 @@ impl EngineOptions {
         self
     }
 
+    /// Frames per batch for a caller that batches whole frames (`score`) and was given no
+    /// size: 1 on the CPU provider — where one frame per session side by side was as fast
+    /// as batches of 8 and held far less memory (docs/benchmarks.md) — and 8 on an
+    /// accelerator, where a larger batch is what keeps it busy.
+    pub fn frames_per_batch(&self) -> usize {
+        match self.provider {
+            Provider::Cpu => 1,
+            Provider::Cuda | Provider::TensorRt => 8,
+        }
+    }
+
     /// [`EngineOptions::session_plan`] on a machine with `cores` cores.
     pub fn session_plan_for(&self, cores: usize) -> SessionPlan {
         match (self.workers, self.intra_threads) {
@@ -217,5 +228,7 @@ mod tests {
         }
         assert_eq!(fixed.clone().for_throughput().session_plan(), fixed.session_plan());
         assert_eq!(cuda.clone().for_throughput().session_plan(), cuda.session_plan());
+        assert_eq!(d.frames_per_batch(), 1);
+        assert_eq!(cuda.frames_per_batch(), 8);
     }
 }

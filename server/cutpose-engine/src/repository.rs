@@ -379,6 +379,14 @@ impl Repository {
         Ok(CheckReport { ort, models, pipelines })
     }
 
+    /// Closes the graphs `keep` refuses (by model name) and forgets them, so that an engine
+    /// started on what is left opens sessions only for the rest: a batch job runs one
+    /// pipeline, and every session of an unused model would hold a copy of it. The colour
+    /// classifiers (no sessions) stay.
+    pub fn retain_graphs(&mut self, keep: impl Fn(&str) -> bool) {
+        self.models.retain(|m| keep(&m.info.name));
+    }
+
     /// The repository folder.
     pub fn dir(&self) -> &Path {
         &self.dir

@@ -426,3 +426,25 @@ fn refused_requests_give_their_place_back() {
     assert_close(&lone, &answers[0]);
     assert_eq!(engine.stats().models[0].alone, before + u64::from(adaptive));
 }
+
+#[test]
+fn an_engine_started_on_retained_graphs_runs_only_those() {
+    let tmp = TempDir::new("retain");
+    let text: String = [
+        ("det", "detector", "yolov8", "tiny/tomato-yolov8.onnx"),
+        ("kpt", "keypoints", "simcc", "tiny/pedicel-simcc.onnx"),
+    ]
+    .iter()
+    .map(|(name, role, format, file)| one_model(name, role, format, &models_dir().join(file), ""))
+    .collect();
+    write_manifest(tmp.path(), &text);
+    let mut repo = Repository::open(tmp.path(), &EngineOptions::default()).expect("opens");
+    repo.retain_graphs(|name| name == "kpt");
+    let engine = OrtEngine::start(repo).expect("starts");
+    engine.warm_up().expect("warm-up");
+    let names: Vec<&str> = engine.models().iter().map(|m| m.name.as_str()).collect();
+    assert_eq!(names, ["kpt"]);
+    assert_eq!(engine.stats().models.len(), 1, "no workers for the dropped graph");
+    assert!(engine.run("kpt", image(&engine, "kpt", 1, 5)).is_ok());
+    assert!(matches!(engine.run("det", vec![]), Err(EngineError::UnknownModel(_))));
+}

@@ -54,7 +54,7 @@ async fn main() -> anyhow::Result<()> {
     let opts = EngineOptions { provider: provider.unwrap_or_default(), ..EngineOptions::default() };
     let engine = Arc::new(OrtEngine::open(&root.join("models/bench"), &opts)?);
     engine.warm_up()?;
-    let mut catalog = cutpose::serve::catalog(&engine)?;
+    let mut catalog = cutpose::serve::catalog(engine.repository())?;
     catalog.pipelines.insert(
         PipelineKind::Tomato,
         ModelChoice {

@@ -197,8 +197,10 @@ pub struct ScoreArgs {
     /// a font, plots and images are drawn without text).
     #[arg(long, env = "CUTPOSE_FONT")]
     pub font: Option<PathBuf>,
-    /// Images per batch.
-    #[arg(long, env = "CUTPOSE_BATCH", default_value_t = 8)]
+    /// Images per batch; 0 (the default): 1 on the CPU provider, 8 on an accelerator. On a
+    /// CPU a batch of 8 frames ran no faster than single frames side by side and held about
+    /// 350 MB more activations (docs/benchmarks.md, "cutpose score vs a Python loop").
+    #[arg(long, env = "CUTPOSE_BATCH", default_value_t = 0)]
     pub batch: usize,
     /// Batches in the pipeline at once; 0 (the default): as many as the engine runs side by
     /// side (`--workers`; without engine flags `score` opens one one-thread session per core

@@ -3,7 +3,7 @@
 //! from one [`Service`], and shut both down on one signal, letting requests in flight
 //! finish (for at most `--shutdown-grace-s`; a second signal exits at once).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
@@ -42,13 +42,38 @@ pub fn load(dir: &Path, opts: &EngineOptions) -> anyhow::Result<(Arc<OrtEngine>,
     let engine =
         OrtEngine::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
     engine.warm_up().context("warming up the models")?;
-    let catalog = catalog(&engine)?;
+    let catalog = catalog(engine.repository())?;
     Ok((Arc::new(engine), catalog))
 }
 
-/// The service's view of a loaded engine.
-pub fn catalog(engine: &OrtEngine) -> anyhow::Result<Catalog> {
-    let repo = engine.repository();
+/// Opens the repository for a batch job of one pipeline (`score`, `phenotype`): every model
+/// is checked and described as [`load`] does, but only the models `kind` runs get sessions
+/// and are warmed up — the others' check sessions are closed before the engine starts, so
+/// that an unused model costs no memory per session (e.g. the bench repository's second
+/// detector: about 40 MB per session, docs/benchmarks.md).
+pub fn load_for(
+    dir: &Path,
+    opts: &EngineOptions,
+    kind: PipelineKind,
+) -> anyhow::Result<(Arc<OrtEngine>, Catalog)> {
+    let mut repo =
+        Repository::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
+    let catalog = catalog(&repo)?;
+    let used: HashSet<String> = catalog
+        .resolve(kind, &ModelChoice::default())
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .roles()
+        .into_values()
+        .collect();
+    repo.retain_graphs(|name| used.contains(name));
+    let engine =
+        OrtEngine::start(repo).with_context(|| format!("starting the models of {}", dir.display()))?;
+    engine.warm_up().context("warming up the models")?;
+    Ok((Arc::new(engine), catalog))
+}
+
+/// The service's view of a repository.
+pub fn catalog(repo: &Repository) -> anyhow::Result<Catalog> {
     let specs = repo.specs().into_iter().map(|s| (s.name.clone(), s.clone())).collect();
     let io: HashMap<String, ModelIo> = repo
         .models()
@@ -286,5 +311,27 @@ async fn mirror_stats(engine: Arc<OrtEngine>, service: Service) {
             m.engine_runs.with_label_values(&[&s.name]).set(s.runs as i64);
             m.engine_rows.with_label_values(&[&s.name]).set(s.rows as i64);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_batch_job_opens_only_its_pipelines_models() {
+        let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+        let (engine, catalog) =
+            load_for(&demo, &EngineOptions::default(), PipelineKind::Grape).expect("the demo repository loads");
+        let graphs: Vec<String> = engine.stats().models.into_iter().map(|m| m.name).collect();
+        assert_eq!(graphs, ["grape-det", "grape-stem"]);
+        // The catalog still describes the whole repository, as `serve` would.
+        assert!(catalog.specs.contains_key("tomato-det"));
+        assert!(catalog.resolve(PipelineKind::Tomato, &ModelChoice::default()).is_ok());
+        // The cloud pipeline runs no graph: no sessions at all, its classifier still there.
+        let (engine, catalog) = load_for(&demo, &EngineOptions::default(), PipelineKind::TomatoCloud)
+            .expect("the demo repository loads");
+        assert!(engine.stats().models.is_empty());
+        assert!(catalog.classifiers.contains_key("tomato-color-svm"));
     }
 }

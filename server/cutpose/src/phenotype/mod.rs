@@ -190,7 +190,7 @@ pub fn run(args: PhenotypeArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<Exit
     crate::score::fonts::init(args.font.as_deref());
 
     let opts = crate::serve::engine_options(&args.engine, ort_lib)?;
-    let (engine, catalog) = crate::serve::load(&args.models, &opts)?;
+    let (engine, catalog) = crate::serve::load_for(&args.models, &opts, PipelineKind::Phenotype)?;
     let models = match catalog.resolve(PipelineKind::Phenotype, &ModelChoice::default()) {
         Ok(PipelineModels::Phenotype(m)) => m,
         Ok(_) => anyhow::bail!("the resolver gave another pipeline's models"),

@@ -17,7 +17,6 @@ use cutpose_core::cloud::{CloudParams, ColorClassifier, read_cloud};
 use cutpose_core::pipeline::cloud::{frame_points, run_cloud};
 use cutpose_core::pipeline::{ModelChoice, PipelineKind, PipelineModels, Timings};
 use cutpose_core::target::Target;
-use cutpose_engine::OrtEngine;
 
 use super::journal::{self, FrameRecord, Journal};
 use super::shard::{self, ShardInfo};
@@ -163,9 +162,8 @@ pub fn run(args: &ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCod
     let todo: Vec<&Input> = inputs.iter().filter(|i| !done_keys.contains(i.key())).collect();
 
     let opts = crate::serve::engine_options(&args.engine, ort_lib)?;
-    let engine = OrtEngine::open(&args.models, &opts)
-        .with_context(|| format!("loading model repository {}", args.models.display()))?;
-    let catalog = crate::serve::catalog(&engine)?;
+    // The cloud pipeline runs no graph: its engine opens no sessions.
+    let (engine, catalog) = crate::serve::load_for(&args.models, &opts, PipelineKind::TomatoCloud)?;
     let models = catalog
         .resolve(PipelineKind::TomatoCloud, &ModelChoice::default())
         .map_err(|e| anyhow::anyhow!("{e}"))?;

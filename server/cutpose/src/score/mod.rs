@@ -213,7 +213,7 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
 
     // Batches side by side keep every session busy: one one-thread session per core.
     let opts = crate::serve::engine_options(&args.engine, ort_lib)?.for_throughput();
-    let (engine, catalog) = crate::serve::load(&args.models, &opts)?;
+    let (engine, catalog) = crate::serve::load_for(&args.models, &opts, args.pipeline)?;
     let pipeline = Pipeline::resolve(&catalog, args.pipeline, args.conf)?;
     if let Some(s) = args.shard {
         let info = shard::ShardInfo::new(s, source_frames, keys.len(), args.pipeline, pipeline.names());
@@ -229,7 +229,11 @@ pub fn run(args: ScoreArgs, ort_lib: Option<PathBuf>) -> anyhow::Result<ExitCode
     };
     let scoring =
         Scoring { pipeline: &pipeline, engine: &engine, lanes, images_dir: images_dir.as_deref(), bar: &bar };
-    let counts = scoring.score(&frames, &done_keys, &mut journal, args.batch)?;
+    let batch = match args.batch {
+        0 => opts.frames_per_batch(),
+        n => n,
+    };
+    let counts = scoring.score(&frames, &done_keys, &mut journal, batch)?;
     bar.finish_and_clear();
 
     write_run_outputs(&args, &frames, &journal_path, pipeline.names(), images_dir.as_deref())?;
