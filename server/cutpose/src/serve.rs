@@ -321,8 +321,8 @@ mod tests {
     #[test]
     fn a_batch_job_opens_only_its_pipelines_models() {
         let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
-        let (engine, catalog) =
-            load_for(&demo, &EngineOptions::default(), PipelineKind::Grape).expect("the demo repository loads");
+        let (engine, catalog) = load_for(&demo, &EngineOptions::default(), PipelineKind::Grape)
+            .expect("the demo repository loads");
         let graphs: Vec<String> = engine.stats().models.into_iter().map(|m| m.name).collect();
         assert_eq!(graphs, ["grape-det", "grape-stem"]);
         // The catalog still describes the whole repository, as `serve` would.
