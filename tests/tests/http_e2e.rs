@@ -167,3 +167,35 @@ fn sigterm_lets_requests_in_flight_finish_and_exits_zero() {
     let exit = server.child.wait().expect("waits");
     assert!(exit.success(), "exit status {exit:?}");
 }
+
+/// Requests one after another each find the engine idle: with the default (adaptive) plan
+/// every detector run takes the all-core session, and /metrics says so.
+#[test]
+fn metrics_count_the_runs_that_had_the_engine_to_themselves() {
+    let server = Server::start(&root().join("models"), &[]);
+    let (rgb, depth) = frame([0.47, 0.49, 0.52]);
+    for _ in 0..3 {
+        let (status, json) = post_frame(&server, &[("rgb", &rgb), ("depth", &depth), ("camera", CAMERA)]);
+        assert_eq!(status, 200, "{json}");
+    }
+    let series = |metrics: &str, name: &str| -> f64 {
+        let key = format!("{name}{{model=\"tomato-det\"}} ");
+        metrics.lines().find_map(|l| l.strip_prefix(&key)).and_then(|v| v.trim().parse().ok()).unwrap_or(-1.0)
+    };
+    // The engine's counters reach the gauges once a second.
+    let mut metrics = String::new();
+    for _ in 0..50 {
+        metrics = reqwest::blocking::get(format!("{}/metrics", server.http))
+            .expect("metrics")
+            .text()
+            .expect("text");
+        if series(&metrics, "cutpose_engine_runs_total") >= 3.0 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(series(&metrics, "cutpose_engine_runs_total"), 3.0, "{metrics}");
+    let adaptive = std::thread::available_parallelism().map_or(1, |n| n.get()) > 1;
+    let alone = series(&metrics, "cutpose_engine_alone_runs_total");
+    assert_eq!(alone, if adaptive { 3.0 } else { 0.0 }, "{metrics}");
+}

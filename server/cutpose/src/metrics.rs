@@ -42,6 +42,9 @@ pub struct Metrics {
     pub engine_runs: IntGaugeVec,
     /// Batch rows the engine ran per model; `rows / runs` is the mean batch size.
     pub engine_rows: IntGaugeVec,
+    /// Requests per model that ran on the wide session because the engine had nothing else
+    /// to run (adaptive plan; `alone / requests` says how often a request got every core).
+    pub engine_alone: IntGaugeVec,
     /// The allocator's view of memory, refreshed at every scrape (see [`MemoryKind`]).
     pub memory: IntGaugeVec,
 }
@@ -112,6 +115,14 @@ impl Metrics {
             Opts::new("cutpose_engine_batch_rows_total", "Batch rows run per model (rows/runs = mean batch)"),
             &["model"],
         )?;
+        let engine_alone = IntGaugeVec::new(
+            Opts::new(
+                "cutpose_engine_alone_runs_total",
+                "Runs per model that had the engine to themselves and took the all-core session",
+            ),
+            &["model"],
+        )?;
+        registry.register(Box::new(engine_alone.clone()))?;
         registry.register(Box::new(requests.clone()))?;
         registry.register(Box::new(stage_seconds.clone()))?;
         registry.register(Box::new(in_flight.clone()))?;
@@ -142,6 +153,7 @@ impl Metrics {
             queue_depth,
             engine_runs,
             engine_rows,
+            engine_alone,
             memory,
         })
     }
@@ -167,6 +179,7 @@ impl Metrics {
             self.queue_depth.with_label_values(&[m]);
             self.engine_runs.with_label_values(&[m]);
             self.engine_rows.with_label_values(&[m]);
+            self.engine_alone.with_label_values(&[m]);
         }
     }
 

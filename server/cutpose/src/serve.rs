@@ -310,6 +310,7 @@ async fn mirror_stats(engine: Arc<OrtEngine>, service: Service) {
             m.queue_depth.with_label_values(&[&s.name]).set(s.queue_depth as i64);
             m.engine_runs.with_label_values(&[&s.name]).set(s.runs as i64);
             m.engine_rows.with_label_values(&[&s.name]).set(s.rows as i64);
+            m.engine_alone.with_label_values(&[&s.name]).set(s.alone as i64);
         }
     }
 }
