@@ -51,6 +51,11 @@ pub(crate) struct Prior {
     pub w: f64,
     /// One-sigma, 1/m.
     pub sigma_w: f64,
+    /// Whether the prior may be grossly wrong (it comes from a keypoint, which a model can
+    /// misplace by tens of pixels): then the refinement weights it like a pixel, by Tukey's
+    /// biweight on its residual, so that pixels that disagree by more than `tukey_c` of its
+    /// sigmas overrule it. The cost that compares fits keeps it whole.
+    pub robust: bool,
 }
 
 /// Depth noise model: `σ(z) = max(frac · z, floor)`.
@@ -243,7 +248,13 @@ pub(crate) fn fit_anchored(bands: &[Band<'_>], setup: &Setup<'_>, rng: &mut Pcg6
             g[j] += gj;
         }
         for p in setup.priors {
-            let weight = 1.0 / (p.sigma_w * p.sigma_w);
+            let u = (w[p.vertex] - p.w) / p.sigma_w / c;
+            let tw = match p.robust {
+                false => 1.0,
+                true if u.abs() < 1.0 => (1.0 - u * u).powi(2),
+                true => 0.0,
+            };
+            let weight = tw / (p.sigma_w * p.sigma_w);
             h[(p.vertex, p.vertex)] += weight;
             g[p.vertex] += weight * p.w;
         }
@@ -547,10 +558,36 @@ mod tests {
         assert!((fit.w[CALYX] - w0).abs() < 1e-9 && (fit.w[ABSCISSION] - w1).abs() < 1e-9, "{:?}", fit.w);
         assert_eq!(fit.inliers, vec![40]);
         // A strong prior pulls the calyx end, the pixels keep the rest.
-        let priors = [Prior { vertex: CALYX, w: w0, sigma_w: 1e-6 }];
+        let priors = [Prior { vertex: CALYX, w: w0, sigma_w: 1e-6, robust: false }];
         let pinned = fit_anchored(&bands, &Setup { priors: &priors, ..setup }, &mut Pcg64::seed_from_u64(1))
             .expect("fit");
         assert!((pinned.w[CALYX] - w0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_robust_prior_the_pixels_contradict_loses_its_pull() {
+        let (w0, w1) = (1.0 / 0.50, 1.0 / 0.48);
+        let pixels: Vec<BandPixel> =
+            (0..40).map(|k| k as f64 / 39.0).map(|l| pixel(l, 1.0 / ((1.0 - l) * w0 + l * w1))).collect();
+        let bands =
+            [Band { pixels: &pixels, ends: [CALYX, ABSCISSION], radius_m: 0.0, occluded_by_fruit: false }];
+        // As sure as the pixels are, and ten of its sigmas off them.
+        let sigma_w = 5e-4;
+        let fit_with = |robust: bool| {
+            let priors = [Prior { vertex: CALYX, w: w0 + 10.0 * sigma_w, sigma_w, robust }];
+            let setup = Setup {
+                rays: [Vector3::z(), Vector3::new(0.0, -0.1, 1.0), Vector3::z()],
+                priors: &priors,
+                noise: Noise { frac: 0.0, floor_m: 0.0005 },
+                focal_px: 600.0,
+                tukey_c: 4.685,
+                ransac_iterations: 64,
+            };
+            fit_anchored(&bands, &setup, &mut Pcg64::seed_from_u64(1)).expect("fit").w[CALYX]
+        };
+        let (gaussian, robust) = (fit_with(false), fit_with(true));
+        assert!(gaussian - w0 > 1e-3, "a Gaussian prior pulls the calyx end: {gaussian} vs {w0}");
+        assert!((robust - w0).abs() < 1e-6, "a robust one is overruled: {robust} vs {w0}");
     }
 
     #[test]

@@ -344,6 +344,7 @@ fn fit_hypotheses(
                 vertex: CALYX,
                 w: 1.0 / s.point.z,
                 sigma_w: 0.02 / s.point.z.powi(2),
+                robust: false,
             });
             vec![(CalyxHypothesis::Free, prior)]
         }
@@ -556,7 +557,9 @@ fn calyx_priors(
             + (gr.transpose() * ray_cov * gr)[(0, 0)]
             + model_sigma_m.powi(2)
             + extra_var;
-        Prior { vertex: CALYX, w: 1.0 / t, sigma_w: var.max(0.0).sqrt() / (t * t) }
+        // A keypoint with an error may be grossly wrong; an exact one (0 px) may not.
+        let robust = ray_cov.iter().any(|v| *v != 0.0);
+        Prior { vertex: CALYX, w: 1.0 / t, sigma_w: var.max(0.0).sqrt() / (t * t), robust }
     };
     if q > 0.0 {
         // t = (b ∓ √q)/a; ∂t/∂c = (ray ∓ (b·ray − a·c)/√q)/a, ∂t/∂r = ∓ r/√q. A grazing ray

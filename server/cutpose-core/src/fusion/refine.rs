@@ -272,12 +272,13 @@ fn refine_line(
         spread: KeypointSpread {
             perp_var_px2,
             pos_var_px2,
-            // Across the pedicel the solve's posterior, along it the keypoint's prior.
-            calyx_cov_px2: [
-                n[0] * n[0] * cov[(0, 0)] + along[0] * along[0] * calyx_along,
-                n[0] * n[1] * cov[(0, 0)] + along[0] * along[1] * calyx_along,
-                n[1] * n[1] * cov[(0, 0)] + along[1] * along[1] * calyx_along,
-            ],
+            // Across the pedicel the solve's posterior. Along it nothing: the calyx's error
+            // along the line would widen its depth prior through the sphere's slope until
+            // the prior no longer held the line's calyx end (refined line, σ 2 px: 4.28°
+            // median with it, 3.86° without); a calyx misplaced far along the line is left
+            // to the robust weighting of the prior instead (`Prior::robust`; without it, no
+            // along-line term cost 7.0° at σ 3 px + gross errors). docs/fusion.md.
+            calyx_cov_px2: [n[0] * n[0] * cov[(0, 0)], n[0] * n[1] * cov[(0, 0)], n[1] * n[1] * cov[(0, 0)]],
         },
     })
 }
