@@ -56,6 +56,10 @@ pub(crate) struct Prior {
     /// biweight on its residual, so that pixels that disagree by more than `tukey_c` of its
     /// sigmas overrule it. The cost that compares fits keeps it whole.
     pub robust: bool,
+    /// The keypoint's variance along the stem line that `sigma_w` leaves out, square pixels,
+    /// and how the prior's mean moves per pixel along the line (`∂w/∂s`, 1/m per px): the
+    /// reported uncertainty carries it ([`super::pedicel`]), the fit does not.
+    pub along: Option<(f64, f64)>,
 }
 
 /// Depth noise model: `σ(z) = max(frac · z, floor)`.
@@ -558,7 +562,7 @@ mod tests {
         assert!((fit.w[CALYX] - w0).abs() < 1e-9 && (fit.w[ABSCISSION] - w1).abs() < 1e-9, "{:?}", fit.w);
         assert_eq!(fit.inliers, vec![40]);
         // A strong prior pulls the calyx end, the pixels keep the rest.
-        let priors = [Prior { vertex: CALYX, w: w0, sigma_w: 1e-6, robust: false }];
+        let priors = [Prior { vertex: CALYX, w: w0, sigma_w: 1e-6, robust: false, along: None }];
         let pinned = fit_anchored(&bands, &Setup { priors: &priors, ..setup }, &mut Pcg64::seed_from_u64(1))
             .expect("fit");
         assert!((pinned.w[CALYX] - w0).abs() < 1e-6);
@@ -574,7 +578,7 @@ mod tests {
         // As sure as the pixels are, and ten of its sigmas off them.
         let sigma_w = 5e-4;
         let fit_with = |robust: bool| {
-            let priors = [Prior { vertex: CALYX, w: w0 + 10.0 * sigma_w, sigma_w, robust }];
+            let priors = [Prior { vertex: CALYX, w: w0 + 10.0 * sigma_w, sigma_w, robust, along: None }];
             let setup = Setup {
                 rays: [Vector3::z(), Vector3::new(0.0, -0.1, 1.0), Vector3::z()],
                 priors: &priors,

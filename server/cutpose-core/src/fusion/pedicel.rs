@@ -48,6 +48,8 @@ enum CalyxHypothesis {
 /// One hypothesis, fitted.
 struct Candidate {
     hypothesis: CalyxHypothesis,
+    /// The calyx prior the fit had.
+    prior: Option<Prior>,
     fit: AnchoredFit,
     calyx: Point3<f64>,
     abscission: Point3<f64>,
@@ -337,7 +339,10 @@ fn fit_hypotheses(
     let hypotheses: Vec<(CalyxHypothesis, Option<Prior>)> = match sphere_fit {
         Some(fit) => {
             let ray_cov = ray_covariance(input.camera, spread.calyx_cov_px2);
-            calyx_priors(fit, &input.rays[CALYX], &ray_cov, input.params.calyx_model_sigma_m)
+            let along = spread
+                .calyx_along
+                .map(|(d, var)| (Vector3::new(d[0] / input.camera.fx, d[1] / input.camera.fy, 0.0), var));
+            calyx_priors(fit, &input.rays[CALYX], &ray_cov, along, input.params.calyx_model_sigma_m)
         }
         None => {
             let prior = sampled_calyx.map(|s| Prior {
@@ -345,6 +350,7 @@ fn fit_hypotheses(
                 w: 1.0 / s.point.z,
                 sigma_w: 0.02 / s.point.z.powi(2),
                 robust: false,
+                along: None,
             });
             vec![(CalyxHypothesis::Free, prior)]
         }
@@ -427,6 +433,7 @@ fn fit_candidate(
     let outward = sphere_fit.map(|s| direction.dot(&s.sphere.normal_at(&c)));
     Some(Candidate {
         hypothesis,
+        prior,
         fit,
         calyx: c,
         abscission: a,
@@ -502,6 +509,18 @@ fn uncertainty(
 ) -> Uncertainty {
     let chosen = &candidates[best];
     let mut covariance = chosen.fit.covariance;
+    // The calyx's error along the line, which the fit's prior left out, reaches the fit
+    // through that prior's mean: a keypoint `s` px along the line from the attachment reads
+    // the sphere's inverse depth `s·∂w/∂s` away while the stem's own changes by the line's
+    // slope, and the fit moves by its sensitivity to the prior's mean, `Σ e_C / σ_w²`.
+    if let Some(p) = chosen.prior
+        && let Some((var_px2, dw_ds)) = p.along
+        && input.pedicel.length_px > 0.0
+    {
+        let line = (chosen.fit.w[ABSCISSION] - chosen.fit.w[CALYX]) / input.pedicel.length_px;
+        let sensitivity = covariance.column(CALYX) / (p.sigma_w * p.sigma_w);
+        covariance += sensitivity * sensitivity.transpose() * (var_px2 * (dw_ds - line).powi(2));
+    }
     for v in [CALYX, ABSCISSION] {
         covariance[(v, v)] += (input.params.stem_model_sigma_m * chosen.fit.w[v].powi(2)).powi(2);
     }
@@ -544,6 +563,7 @@ fn calyx_priors(
     fit: &SphereFit,
     ray: &Vector3<f64>,
     ray_cov: &nalgebra::Matrix3<f64>,
+    along: Option<(Vector3<f64>, f64)>,
     model_sigma_m: f64,
 ) -> Vec<(CalyxHypothesis, Option<Prior>)> {
     let s = fit.sphere;
@@ -559,7 +579,9 @@ fn calyx_priors(
             + extra_var;
         // A keypoint with an error may be grossly wrong; an exact one (0 px) may not.
         let robust = ray_cov.iter().any(|v| *v != 0.0);
-        Prior { vertex: CALYX, w: 1.0 / t, sigma_w: var.max(0.0).sqrt() / (t * t), robust }
+        // w = 1/t: ∂w/∂s = −(∂t/∂ray · ∂ray/∂s)/t².
+        let along = along.map(|(ray_per_px, var_px2)| (var_px2, -gr.dot(&ray_per_px) / (t * t)));
+        Prior { vertex: CALYX, w: 1.0 / t, sigma_w: var.max(0.0).sqrt() / (t * t), robust, along }
     };
     if q > 0.0 {
         // t = (b ∓ √q)/a; ∂t/∂c = (ray ∓ (b·ray − a·c)/√q)/a, ∂t/∂r = ∓ r/√q. A grazing ray
@@ -641,7 +663,7 @@ mod tests {
         };
         let sigma_w = |u: f64, var_px2: f64| {
             let cov = ray_covariance(&camera, [var_px2, 0.0, 0.0]);
-            calyx_priors(&fit, &ray(u), &cov, 0.0)[0].1.expect("prior").sigma_w
+            calyx_priors(&fit, &ray(u), &cov, None, 0.0)[0].1.expect("prior").sigma_w
         };
         for u in [330.0, 350.0, 355.0] {
             let t = near(&ray(u));

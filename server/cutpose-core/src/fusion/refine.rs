@@ -48,6 +48,9 @@ pub(crate) struct KeypointSpread {
     /// Covariance of the calyx keypoint's image position `[σuu, σuv, σvv]`, square pixels:
     /// where on the fruit its ray meets the sphere ([`super::pedicel`]'s calyx prior).
     pub calyx_cov_px2: [f64; 3],
+    /// The calyx's error along the refined line, left out of `calyx_cov_px2`: the line's
+    /// image direction (unit, calyx → abscission) and the variance along it, square pixels.
+    pub calyx_along: Option<([f64; 2], f64)>,
 }
 
 impl KeypointSpread {
@@ -59,6 +62,7 @@ impl KeypointSpread {
             perp_var_px2: across(c, n) + across(a, n),
             pos_var_px2: (c[0] + c[1] + a[0] + a[1]) / 4.0,
             calyx_cov_px2: [c[0], 0.0, c[1]],
+            calyx_along: None,
         }
     }
 }
@@ -279,6 +283,7 @@ fn refine_line(
             // to the robust weighting of the prior instead (`Prior::robust`; without it, no
             // along-line term cost 7.0° at σ 3 px + gross errors). docs/fusion.md.
             calyx_cov_px2: [n[0] * n[0] * cov[(0, 0)], n[0] * n[1] * cov[(0, 0)], n[1] * n[1] * cov[(0, 0)]],
+            calyx_along: Some((along, calyx_along)),
         },
     })
 }
