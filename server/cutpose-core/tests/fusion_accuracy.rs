@@ -137,3 +137,25 @@ fn refining_the_stem_line_beats_the_keypoint_rays() {
         "exact keypoints: refined {exact_refined:?} vs rays {exact_rays:?}"
     );
 }
+
+/// The refined line's reported uncertainty covers its error: with keypoints as noisy as they
+/// say (σ = 2 px), the direction error is within twice `direction_std_deg` for most targets
+/// (these 48 scenes: 98 %, and 85 % before the calyx's error along the line entered the
+/// uncertainty; the 150 of docs/fusion.md: 95 %, 79 % before).
+#[test]
+fn the_refined_lines_uncertainty_covers_its_error() {
+    let noisy = KeypointNoise { gross_prob: 0.0, ..KeypointNoise::with_gross(2.0) };
+    let results = common::accuracy::keypoint_sweep(48, 1.0, &[noisy]);
+    let refined = stats(&results[0][2], None);
+    println!("{HEADER}\n{}", refined.row("fit (refined line)", "σ 2 px, 1 %", "all"));
+    assert!(
+        refined.calibrated >= 0.9,
+        "direction within 2σ for {:.0} %: {refined:?}",
+        refined.calibrated * 100.0
+    );
+    assert!(
+        refined.cut_calibrated >= 0.85,
+        "cut point within 2σ for {:.0} %: {refined:?}",
+        refined.cut_calibrated * 100.0
+    );
+}
