@@ -42,8 +42,8 @@ pub struct Metrics {
     pub engine_runs: IntGaugeVec,
     /// Batch rows the engine ran per model; `rows / runs` is the mean batch size.
     pub engine_rows: IntGaugeVec,
-    /// Requests per model that ran on the wide session because the engine had nothing else
-    /// to run (adaptive plan; `alone / requests` says how often a request got every core).
+    /// Runs per model that took the wide session because the engine had nothing else to run
+    /// (adaptive plan; `alone / runs` says how often a run got every core).
     pub engine_alone: IntGaugeVec,
     /// The allocator's view of memory, refreshed at every scrape (see [`MemoryKind`]).
     pub memory: IntGaugeVec,

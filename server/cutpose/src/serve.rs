@@ -39,11 +39,7 @@ pub fn engine_options(args: &EngineArgs, ort_lib: Option<PathBuf>) -> anyhow::Re
 
 /// Opens the repository, warms every model and describes it for the service.
 pub fn load(dir: &Path, opts: &EngineOptions) -> anyhow::Result<(Arc<OrtEngine>, Catalog)> {
-    let engine =
-        OrtEngine::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
-    engine.warm_up().context("warming up the models")?;
-    let catalog = catalog(engine.repository())?;
-    Ok((Arc::new(engine), catalog))
+    open_and_start(dir, opts, None)
 }
 
 /// Opens the repository for a batch job of one pipeline (`score`, `phenotype`): every model
@@ -56,16 +52,28 @@ pub fn load_for(
     opts: &EngineOptions,
     kind: PipelineKind,
 ) -> anyhow::Result<(Arc<OrtEngine>, Catalog)> {
+    open_and_start(dir, opts, Some(kind))
+}
+
+/// [`load`] (`only: None`) and [`load_for`]: the repository checked and described, then the
+/// engine started on its models (or only those `only` runs) and warmed up.
+fn open_and_start(
+    dir: &Path,
+    opts: &EngineOptions,
+    only: Option<PipelineKind>,
+) -> anyhow::Result<(Arc<OrtEngine>, Catalog)> {
     let mut repo =
         Repository::open(dir, opts).with_context(|| format!("loading model repository {}", dir.display()))?;
     let catalog = catalog(&repo)?;
-    let used: HashSet<String> = catalog
-        .resolve(kind, &ModelChoice::default())
-        .map_err(|e| anyhow::anyhow!("{e}"))?
-        .roles()
-        .into_values()
-        .collect();
-    repo.retain_graphs(|name| used.contains(name));
+    if let Some(kind) = only {
+        let used: HashSet<String> = catalog
+            .resolve(kind, &ModelChoice::default())
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .roles()
+            .into_values()
+            .collect();
+        repo.retain_graphs(|name| used.contains(name));
+    }
     let engine =
         OrtEngine::start(repo).with_context(|| format!("starting the models of {}", dir.display()))?;
     engine.warm_up().context("warming up the models")?;

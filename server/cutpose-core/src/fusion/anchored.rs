@@ -56,10 +56,18 @@ pub(crate) struct Prior {
     /// biweight on its residual, so that pixels that disagree by more than `tukey_c` of its
     /// sigmas overrule it. The cost that compares fits keeps it whole.
     pub robust: bool,
-    /// The keypoint's variance along the stem line that `sigma_w` leaves out, square pixels,
-    /// and how the prior's mean moves per pixel along the line (`∂w/∂s`, 1/m per px): the
-    /// reported uncertainty carries it ([`super::pedicel`]), the fit does not.
-    pub along: Option<(f64, f64)>,
+    /// The keypoint's error along the stem line that `sigma_w` leaves out: the reported
+    /// uncertainty carries it ([`super::pedicel`]), the fit does not.
+    pub along: Option<AlongLineError>,
+}
+
+/// A prior's keypoint error along the stem line (see [`Prior::along`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct AlongLineError {
+    /// The keypoint's variance along the line, square pixels.
+    pub var_px2: f64,
+    /// How the prior's mean moves per pixel along the line, `∂w/∂s`, 1/m per pixel.
+    pub dw_ds: f64,
 }
 
 /// Depth noise model: `σ(z) = max(frac · z, floor)`.

@@ -20,7 +20,8 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 
 use super::anchored::{
-    ABSCISSION, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored, propagate, stem_radius_m,
+    ABSCISSION, AlongLineError, AnchoredFit, BRANCH, Band, CALYX, Noise, Prior, Setup, fit_anchored,
+    propagate, stem_radius_m,
 };
 use super::pixels::{BandPixel, Segment2, fruit_points, gather_band};
 use super::refine::{KeypointSpread, StemEvidence};
@@ -514,7 +515,7 @@ fn uncertainty(
     // the sphere's inverse depth `s·∂w/∂s` away while the stem's own changes by the line's
     // slope, and the fit moves by its sensitivity to the prior's mean, `Σ e_C / σ_w²`.
     if let Some(p) = chosen.prior
-        && let Some((var_px2, dw_ds)) = p.along
+        && let Some(AlongLineError { var_px2, dw_ds }) = p.along
         && input.pedicel.length_px > 0.0
     {
         let line = (chosen.fit.w[ABSCISSION] - chosen.fit.w[CALYX]) / input.pedicel.length_px;
@@ -580,7 +581,8 @@ fn calyx_priors(
         // A keypoint with an error may be grossly wrong; an exact one (0 px) may not.
         let robust = ray_cov.iter().any(|v| *v != 0.0);
         // w = 1/t: ∂w/∂s = −(∂t/∂ray · ∂ray/∂s)/t².
-        let along = along.map(|(ray_per_px, var_px2)| (var_px2, -gr.dot(&ray_per_px) / (t * t)));
+        let along = along
+            .map(|(ray_per_px, var_px2)| AlongLineError { var_px2, dw_ds: -gr.dot(&ray_per_px) / (t * t) });
         Prior { vertex: CALYX, w: 1.0 / t, sigma_w: var.max(0.0).sqrt() / (t * t), robust, along }
     };
     if q > 0.0 {
